@@ -1,0 +1,132 @@
+"""Every zenoh key expression of the system, built in one place.
+
+No other module writes a key string: services ask this module for the key of a stream, so a
+change of layout is one edit here and the tests of this module check all of it.
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "hrc"
+SERVICES = ("workcell_sim", "sensor_fusion", "predictor", "safety_fis", "robot_bridge")
+
+# A chunk must not contain key-expression syntax, or one cell could subscribe to another's data.
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+class InvalidKeyChunk(ValueError):
+    """A cell, camera, service or instance name that cannot be a key chunk."""
+
+
+def _chunk(kind: str, value: str) -> str:
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise InvalidKeyChunk(
+            f"{kind} {value!r} is not a valid key chunk (letters, digits, '_', '-')"
+        )
+    return value
+
+
+def depth(cell: str, camera: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sensors/{_chunk('camera', camera)}/depth"
+
+
+def thermal(cell: str, camera: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sensors/{_chunk('camera', camera)}/thermal"
+
+
+def camera_info(cell: str, camera: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sensors/{_chunk('camera', camera)}/info"
+
+
+def all_camera_info(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sensors/*/info"
+
+
+def all_depth(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sensors/*/depth"
+
+
+def all_thermal(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sensors/*/thermal"
+
+
+def robot_state(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/robot/state"
+
+
+def humans(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/perception/humans"
+
+
+def closest(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/perception/closest"
+
+
+def region_prediction(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/prediction/region"
+
+
+def next_part(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/prediction/next_part"
+
+
+def override(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/safety/override"
+
+
+def any_cell_override() -> str:
+    """The override key of every cell: what the router's access control guards."""
+    return f"{ROOT}/*/safety/override"
+
+
+def truth(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/sim/truth"
+
+
+def sim_clock(cell: str) -> str:
+    """Lockstep tick of the simulator: the robot bridge advances its clock on it."""
+    return f"{ROOT}/{_chunk('cell', cell)}/sim/clock"
+
+
+def alive(cell: str, service: str, instance: str) -> str:
+    return (
+        f"{ROOT}/{_chunk('cell', cell)}/@alive/{_chunk('service', service)}/"
+        f"{_chunk('instance', instance)}"
+    )
+
+
+def alive_of_service(cell: str, service: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/@alive/{_chunk('service', service)}/*"
+
+
+def alive_all() -> str:
+    # '@alive' is a verbatim chunk: 'hrc/**' does not match it, this selector does.
+    return f"{ROOT}/*/@alive/**"
+
+
+def status(cell: str, service: str, instance: str) -> str:
+    return (
+        f"{ROOT}/{_chunk('cell', cell)}/{_chunk('service', service)}/"
+        f"{_chunk('instance', instance)}/status"
+    )
+
+
+def all_status(cell: str) -> str:
+    return f"{ROOT}/{_chunk('cell', cell)}/*/*/status"
+
+
+def parse_alive(key: str) -> tuple[str, str, str]:
+    """(cell, service, instance) of a liveliness token key."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != ROOT or parts[2] != "@alive":
+        raise InvalidKeyChunk(f"{key!r} is not a liveliness key")
+    return parts[1], parts[3], parts[4]
+
+
+def camera_of(key: str) -> str:
+    """The camera chunk of a sensors key."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != ROOT or parts[2] != "sensors":
+        raise InvalidKeyChunk(f"{key!r} is not a sensors key")
+    return parts[3]

@@ -1,0 +1,394 @@
+"""The service runtime: session, streams, liveliness, status, counters and shutdown.
+
+A service builds one `ServiceRuntime`, declares its streams through it in `__init__`, and
+does its work in small callbacks run by `spin` (periodic) or by its own loop. The runtime
+keeps three promises for every service:
+
+- no exception escapes a zenoh callback: decoding errors are counted and logged (rate
+  limited), anything else is logged with its traceback and counted;
+- nothing blocks inside a zenoh callback: latest-value streams keep only the newest sample
+  (an overwritten one counts as dropped), command streams go into a bounded queue;
+- SIGTERM and SIGINT end `spin` cleanly, the liveliness token goes away with the session.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from typing import Generic, Self, TypeVar
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.codec import CodecError, decode, encode
+from common.messages import Message, ServiceStatus
+from common.session import open_session
+from common.settings import ServiceSettings, config_digest
+
+log = logging.getLogger(__name__)
+M = TypeVar("M", bound=Message)
+
+
+class Counters:
+    """Named event counts of one service, safe to bump from zenoh's threads."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+
+    def add(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+
+class ThrottledLog:
+    """Logs a recurring problem at most once per interval, with how often it happened."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 5.0) -> None:
+        self._logger = logger
+        self._interval = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def warning(self, topic: str, message: str, *args: object) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(topic, -1e9) < self._interval:
+                self._suppressed[topic] = self._suppressed.get(topic, 0) + 1
+                return
+            self._last[topic] = now
+            skipped = self._suppressed.pop(topic, 0)
+        suffix = f" ({skipped} more since last report)" if skipped else ""
+        self._logger.warning(message + suffix, *args)
+
+
+class LatestValue(Generic[M]):
+    """The newest sample of a stream; older unread samples are dropped and counted."""
+
+    def __init__(self, name: str, counters: Counters) -> None:
+        self.name = name
+        self._counters = counters
+        self._lock = threading.Lock()
+        self._value: M | None = None
+        self._fresh = False
+        self._received_at = 0.0
+        self.arrived = threading.Event()
+
+    def put(self, value: M) -> None:
+        with self._lock:
+            if self._fresh:
+                self._counters.add(f"dropped.{self.name}")
+            self._value, self._fresh = value, True
+            self._received_at = time.monotonic()
+        self.arrived.set()
+
+    def take(self) -> M | None:
+        """The newest sample not taken yet, or None."""
+        with self._lock:
+            if not self._fresh:
+                return None
+            self._fresh = False
+            self.arrived.clear()
+            return self._value
+
+    def peek(self) -> M | None:
+        """The newest sample, taken or not."""
+        with self._lock:
+            return self._value
+
+    def age_s(self) -> float:
+        """Seconds since the newest sample arrived (infinite before the first)."""
+        with self._lock:
+            return time.monotonic() - self._received_at if self._value is not None else np.inf
+
+
+class CommandQueue(Generic[M]):
+    """Commands in arrival order; when full, new ones are dropped and counted."""
+
+    def __init__(self, name: str, counters: Counters, maxsize: int) -> None:
+        self.name = name
+        self._counters = counters
+        self._queue: queue.Queue[M] = queue.Queue(maxsize)
+
+    def put(self, value: M) -> None:
+        try:
+            self._queue.put_nowait(value)
+        except queue.Full:
+            self._counters.add(f"dropped.{self.name}")
+
+    def get(self, timeout: float | None = None) -> M | None:
+        try:
+            return self._queue.get(timeout=timeout) if timeout else self._queue.get_nowait()
+        except queue.Empty:
+            return None
+
+    def drain(self) -> list[M]:
+        items = []
+        while (item := self.get()) is not None:
+            items.append(item)
+        return items
+
+
+class MessagePublisher:
+    """Encodes and publishes messages on one key, numbering them."""
+
+    def __init__(self, publisher: zenoh.Publisher, name: str, counters: Counters) -> None:
+        self._publisher = publisher
+        self._name = name
+        self._counters = counters
+        self._seq = 0
+
+    def next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def put(self, message: Message) -> None:
+        self._publisher.put(encode(message))
+        self._counters.add(f"published.{self._name}")
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+class ServiceRuntime:
+    """Owns (or borrows) a zenoh session and everything one service declares on it."""
+
+    def __init__(
+        self,
+        service: str,
+        settings: ServiceSettings,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.service = service
+        self.settings = settings
+        self.cell = settings.cell
+        self.counters = Counters()
+        self.stop_event = threading.Event()
+        self._throttled = ThrottledLog(logging.getLogger(f"services.{service}"))
+        self._started = time.monotonic()
+        self._processing_s: deque[float] = deque(maxlen=2048)
+        self._owns_session = session is None
+        self.session = open_session(settings) if session is None else session
+        self._declared: list[object] = []
+        self._status_hooks: list[Callable[[], dict[str, float | int | str | None]]] = []
+        self._notes: Callable[[], tuple[str, ...]] = tuple
+        self.state = "running"
+        self._token = self.session.liveliness().declare_token(
+            keys.alive(self.cell, service, settings.instance)
+        )
+        self._declared.append(
+            self.session.declare_queryable(
+                keys.status(self.cell, service, settings.instance), self._guard(self._on_status)
+            )
+        )
+        log.info("%s/%s up on cell %s", service, settings.instance, self.cell)
+
+    # -- streams -----------------------------------------------------------------------------
+
+    def publisher(self, key: str, name: str, *, express: bool = False) -> MessagePublisher:
+        """A publisher for a latest-value stream: on congestion, drop rather than block."""
+        publisher = self.session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.DROP,
+            express=express,
+        )
+        self._declared.append(publisher)
+        return MessagePublisher(publisher, name, self.counters)
+
+    def latest(
+        self,
+        key: str,
+        model: type[M],
+        name: str,
+        on_message: Callable[[M], None] | None = None,
+    ) -> LatestValue[M]:
+        """Subscribe to a stream keeping only its newest sample.
+
+        `on_message`, when given, runs in zenoh's thread after the sample is stored: it must
+        be short and must not block (e.g. set an event, or note a stamp).
+        """
+        target: LatestValue[M] = LatestValue(name, self.counters)
+
+        def deliver(message: M) -> None:
+            target.put(message)
+            if on_message is not None:
+                on_message(message)
+
+        self._subscribe(key, model, name, deliver)
+        return target
+
+    def queue(self, key: str, model: type[M], name: str, maxsize: int = 256) -> CommandQueue[M]:
+        """Subscribe to a command stream: every sample is kept, in order, up to maxsize."""
+        target: CommandQueue[M] = CommandQueue(name, self.counters, maxsize)
+        self._subscribe(key, model, name, target.put)
+        return target
+
+    def _subscribe(self, key: str, model: type[M], name: str, deliver: Callable[[M], None]) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                message = decode(model, sample.payload.to_bytes())
+            except CodecError as exc:
+                self.counters.add(f"decode_errors.{name}")
+                self._throttled.warning(
+                    f"decode.{name}",
+                    "dropped a bad %s sample on %s: %s",
+                    name,
+                    sample.key_expr,
+                    exc,
+                )
+                return
+            if message.cell != self.cell:
+                self.counters.add(f"decode_errors.{name}")
+                self._throttled.warning(
+                    f"cell.{name}",
+                    "dropped a %s of cell %r on cell %r",
+                    name,
+                    message.cell,
+                    self.cell,
+                )
+                return
+            self.counters.add(f"received.{name}")
+            deliver(message)
+
+        self._declared.append(self.session.declare_subscriber(key, self._guard(on_sample)))
+
+    def queryable(self, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        self._declared.append(self.session.declare_queryable(key, self._guard(handler)))
+
+    def _guard(self, callback: Callable[..., None]) -> Callable[..., None]:
+        """Wrap a zenoh callback so that nothing escapes it."""
+
+        def guarded(*args: object) -> None:
+            try:
+                callback(*args)
+            except Exception:
+                self.counters.add("callback_errors")
+                log.exception("%s: error in a zenoh callback", self.service)
+
+        return guarded
+
+    # -- status -------------------------------------------------------------------------------
+
+    def add_status(self, hook: Callable[[], dict[str, float | int | str | None]]) -> None:
+        """Extra figures for the status reply (e.g. latencies, model state)."""
+        self._status_hooks.append(hook)
+
+    def set_notes(self, notes: Callable[[], tuple[str, ...]]) -> None:
+        self._notes = notes
+
+    @contextlib.contextmanager
+    def processing(self) -> Iterator[None]:
+        """Time one unit of work for the processing p50/p99 of the status."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._processing_s.append(time.perf_counter() - start)
+
+    def status(self) -> ServiceStatus:
+        durations = np.array(self._processing_s, dtype=float) * 1e3
+        p50, p99 = np.percentile(durations, [50, 99]) if durations.size else (None, None)
+        details: dict[str, float | int | str | None] = {}
+        for hook in self._status_hooks:
+            details.update(hook())
+        now = time.time_ns()
+        return ServiceStatus(
+            cell=self.cell,
+            seq=0,
+            stamp_ns=now,
+            source_stamp_ns=now,
+            service=self.service,
+            instance=self.settings.instance,
+            state=self.state,
+            uptime_s=time.monotonic() - self._started,
+            counters=self.counters.snapshot(),
+            processing_ms_p50=None if p50 is None else float(p50),
+            processing_ms_p99=None if p99 is None else float(p99),
+            config_digest=config_digest(self.settings),
+            notes=self._notes(),
+            details=details,
+        )
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, encode(self.status()))
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def install_signal_handlers(self) -> None:
+        """SIGTERM/SIGINT set the stop event (main thread only)."""
+
+        def stop(signum: int, _frame: object) -> None:
+            log.info("%s: %s received, stopping", self.service, signal.Signals(signum).name)
+            self.stop_event.set()
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+
+    def spin(self, period_s: float, callback: Callable[[], None]) -> None:
+        """Call `callback` every period until stopped; an error is logged and counted."""
+        deadline = time.monotonic()
+        while not self.stop_event.is_set():
+            try:
+                callback()
+            except Exception:
+                self.counters.add("step_errors")
+                log.exception("%s: error in the periodic step", self.service)
+            deadline += period_s
+            delay = deadline - time.monotonic()
+            if delay < -period_s:
+                self.counters.add("overruns")
+                deadline = time.monotonic()
+            elif delay > 0:
+                self.stop_event.wait(delay)
+
+    def close(self) -> None:
+        self.stop_event.set()
+        self.state = "stopped"
+        for entity in reversed(self._declared):
+            with contextlib.suppress(Exception):
+                entity.undeclare()  # type: ignore[attr-defined]
+        with contextlib.suppress(Exception):
+            self._token.undeclare()
+        if self._owns_session:
+            self.session.close()
+        log.info("%s/%s stopped", self.service, self.settings.instance)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(
+        level=level,
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+    )
+
+
+def query_status(session: zenoh.Session, cell: str, timeout_s: float = 2.0) -> list[ServiceStatus]:
+    """Status of every instance of a cell (used by the launcher and the tests)."""
+    replies = []
+    for reply in session.get(keys.all_status(cell), timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        with contextlib.suppress(CodecError):
+            replies.append(decode(ServiceStatus, reply.ok.payload.to_bytes()))
+    return replies
