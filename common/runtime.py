@@ -153,16 +153,26 @@ class MessagePublisher:
         self._name = name
         self._counters = counters
         self._seq = 0
+        self.closed = False
 
     def next_seq(self) -> int:
         self._seq += 1
         return self._seq
 
     def put(self, message: Message) -> None:
-        self._publisher.put(encode(message))
+        if self.closed:
+            return
+        try:
+            self._publisher.put(encode(message))
+        except zenoh.ZError:
+            # Shutdown undeclares publishers while a work loop may still finish its step.
+            if not self.closed:
+                raise
+            return
         self._counters.add(f"published.{self._name}")
 
     def undeclare(self) -> None:
+        self.closed = True
         self._publisher.undeclare()
 
 
@@ -208,8 +218,9 @@ class ServiceRuntime:
             congestion_control=zenoh.CongestionControl.DROP,
             express=express,
         )
-        self._declared.append(publisher)
-        return MessagePublisher(publisher, name, self.counters)
+        wrapper = MessagePublisher(publisher, name, self.counters)
+        self._declared.append(wrapper)
+        return wrapper
 
     def latest(
         self,
@@ -386,7 +397,13 @@ def configure_logging(level: str) -> None:
 def query_status(session: zenoh.Session, cell: str, timeout_s: float = 2.0) -> list[ServiceStatus]:
     """Status of every instance of a cell (used by the launcher and the tests)."""
     replies = []
-    for reply in session.get(keys.all_status(cell), timeout=timeout_s):
+    replies_iter = session.get(
+        keys.all_status(cell),
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=timeout_s,
+    )
+    for reply in replies_iter:
         if reply.ok is None:
             continue
         with contextlib.suppress(CodecError):

@@ -79,10 +79,17 @@ def access_control(identities: Iterable[str], safety_identities: Iterable[str]) 
                 "key_exprs": list(BUS_KEY_EXPRS),
             },
             {
-                # Anyone may watch the override; the egress put is its delivery.
-                "id": "override_read",
-                "messages": ["declare_subscriber", "put"],
+                "id": "override_subscribe",
+                "messages": ["declare_subscriber"],
                 "flows": ["ingress", "egress"],
+                "permission": "allow",
+                "key_exprs": [override],
+            },
+            {
+                # Anyone may watch the override: the egress put is its delivery to them.
+                "id": "override_deliver",
+                "messages": ["put"],
+                "flows": ["egress"],
                 "permission": "allow",
                 "key_exprs": [override],
             },
@@ -101,7 +108,7 @@ def access_control(identities: Iterable[str], safety_identities: Iterable[str]) 
         "policies": [
             {
                 "id": "services_use_the_bus",
-                "rules": ["bus", "override_read"],
+                "rules": ["bus", "override_subscribe", "override_deliver"],
                 "subjects": ["services"],
             },
             {"id": "only_safety_commands", "rules": ["override_write"], "subjects": ["safety"]},

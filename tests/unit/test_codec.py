@@ -1,3 +1,4 @@
+import contextlib
 import json
 import struct
 
@@ -155,10 +156,8 @@ def test_mutated_samples_raise_only_codec_errors(data):
         index = data.draw(st.integers(0, len(payload) - 1))
         payload[index] = data.draw(st.integers(0, 255))
     cut = data.draw(st.integers(0, len(payload)))
-    try:
+    with contextlib.suppress(CodecError):
         decode(type(message), bytes(payload[:cut]))
-    except CodecError:
-        pass
 
 
 @settings(max_examples=200, deadline=None)

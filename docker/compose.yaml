@@ -1,0 +1,85 @@
+# The cell on Docker: a zenoh router with authentication and access control, and every
+# service as its own container (one image). Before `docker compose up`, create the secrets:
+#   python -m launcher secrets docker/secrets
+# Run a second cell with another project name and HRC_CELL, e.g.
+#   HRC_CELL=cell2 docker compose -p cell2 up
+# Scale a service with `docker compose up --scale workcell_sim=2` (instances take the
+# container's host name, so their liveliness tokens and status keys never collide).
+name: hrc-cell
+
+x-service: &service
+  image: hrc-cell:latest
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
+  restart: unless-stopped
+  stop_signal: SIGTERM
+  stop_grace_period: 10s
+  depends_on:
+    router:
+      condition: service_healthy
+
+services:
+  router:
+    image: hrc-cell:latest
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    restart: unless-stopped
+    command: ["services.router", "--listen", "tcp/0.0.0.0:7447",
+              "--auth-dictionary", "/run/secrets/credentials"]
+    environment:
+      HRC_CELL: ${HRC_CELL:-cell1}
+      HRC_SAFETY_IDENTITIES: safety_fis
+    secrets: [credentials]
+    ports:
+      - "7447:7447"
+    healthcheck:
+      test: ["CMD", "python", "-m", "launcher", "health", "--tcp", "127.0.0.1:7447"]
+      interval: 5s
+      timeout: 3s
+      retries: 5
+      start_period: 5s
+
+  robot_bridge:
+    <<: *service
+    command: ["services.robot_bridge", "--mode", "client"]
+    environment:
+      HRC_CELL: ${HRC_CELL:-cell1}
+      HRC_CONNECT: tcp/router:7447
+      HRC_USER: robot_bridge
+      HRC_PASSWORD_FILE: /run/secrets/robot_bridge_password
+      HRC_RATE_HZ: "125"
+      HRC_WATCHDOG_TIMEOUT_S: "0.1"
+    secrets: [robot_bridge_password]
+    healthcheck:
+      test: ["CMD", "python", "-m", "launcher", "health", "--service", "robot_bridge"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s
+
+  workcell_sim:
+    <<: *service
+    command: ["services.workcell_sim", "--mode", "client"]
+    environment:
+      HRC_CELL: ${HRC_CELL:-cell1}
+      HRC_CONNECT: tcp/router:7447
+      HRC_USER: workcell_sim
+      HRC_PASSWORD_FILE: /run/secrets/workcell_sim_password
+      HRC_CLOCK: realtime
+    secrets: [workcell_sim_password]
+    healthcheck:
+      test: ["CMD", "python", "-m", "launcher", "health", "--service", "workcell_sim"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 15s
+
+secrets:
+  credentials:
+    file: ./secrets/credentials.txt
+  robot_bridge_password:
+    file: ./secrets/robot_bridge.password
+  workcell_sim_password:
+    file: ./secrets/workcell_sim.password

@@ -1,0 +1,102 @@
+"""The cell launcher: run the demo, run the cell, write credentials, check health.
+
+python -m launcher demo      # router + every service + a short scenario + a summary
+python -m launcher run       # router + every service until Ctrl-C
+python -m launcher secrets DIR
+python -m launcher health --service robot_bridge   (container health check)
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from common.runtime import configure_logging
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from launcher.demo import run_demo
+
+    return run_demo(
+        duration_s=args.duration, out_dir=args.out, cell=args.cell, seed=args.seed, auth=args.auth
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    from launcher.demo import run_cell
+
+    return run_cell(out_dir=args.out, cell=args.cell, seed=args.seed, auth=args.auth)
+
+
+def _secrets(args: argparse.Namespace) -> int:
+    from launcher.demo import IDENTITIES
+    from launcher.supervisor import Credentials
+
+    credentials = Credentials(args.folder, IDENTITIES).write()
+    sys.stdout.write(f"wrote {credentials.dictionary} and one password file per identity\n")
+    return 0
+
+
+def _health(args: argparse.Namespace) -> int:
+    from launcher import health
+
+    if args.tcp:
+        return 0 if health.tcp_alive(args.tcp) else 1
+    from common.settings import ServiceSettings, load_settings
+
+    settings = load_settings(ServiceSettings, [], "python -m launcher health", "")
+    return 0 if health.service_alive(settings, args.service) else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m launcher",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, fn, text in (
+        ("demo", _demo, "start the cell, run a short scenario, print and write a summary"),
+        ("run", _run, "start the cell and supervise it until Ctrl-C"),
+    ):
+        p = sub.add_parser(name, help=text, description=text)
+        p.add_argument("--cell", default="cell1", help="cell name (default cell1)")
+        p.add_argument("--seed", type=int, default=1, help="scenario seed (default 1)")
+        p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+        p.add_argument(
+            "--no-auth",
+            dest="auth",
+            action="store_false",
+            help="run the router open, without authentication and access control",
+        )
+        if name == "demo":
+            p.add_argument(
+                "--duration",
+                type=float,
+                default=20.0,
+                help="scenario length in seconds (default 20)",
+            )
+        p.set_defaults(fn=fn)
+    p = sub.add_parser("secrets", help="write a credentials dictionary and password files")
+    p.add_argument("folder", type=Path)
+    p.set_defaults(fn=_secrets)
+    p = sub.add_parser("health", help="exit 0 when healthy (container health check)")
+    group = p.add_mutually_exclusive_group(required=True)
+    group.add_argument("--tcp", metavar="HOST:PORT", help="check that a port accepts connections")
+    group.add_argument("--service", help="check this host's instance of a service is alive")
+    p.set_defaults(fn=_health)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    configure_logging("INFO" if args.command in ("demo", "run") else "WARNING")
+    logging.getLogger("launcher").debug("command %s", args.command)
+    return args.fn(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,304 @@
+"""`python -m launcher demo` and `run`: the whole cell as supervised processes.
+
+The demo starts a router with authentication and access control (random passwords written
+under the output folder), every service of this checkout by its contract command, watches
+the bus for a short scenario, then stops everything and writes a summary (JSON, Markdown, a
+plot of the robot's speed scaling and the true human-robot distance, and camera snapshots).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.runtime import query_status
+from common.session import open_session
+from common.settings import ServiceSettings
+from launcher.observer import CellObserver
+from launcher.supervisor import (
+    ALL_SERVICES,
+    Credentials,
+    ProcessSpec,
+    Supervisor,
+    free_port,
+    identity_env,
+    implemented_services,
+    router_argv,
+    service_argv,
+)
+
+log = logging.getLogger(__name__)
+IDENTITIES = (*ALL_SERVICES, "launcher")
+MISSING_STAGE_ISSUE = {"sensor_fusion": 3, "safety_fis": 4, "predictor": 5}
+
+
+def start_cell(
+    out_dir: Path, cell: str, seed: int, auth: bool, port: int | None = None
+) -> tuple[Supervisor, str, Credentials | None]:
+    endpoint = f"tcp/127.0.0.1:{port or free_port()}"
+    credentials = Credentials(out_dir / "secrets", IDENTITIES).write() if auth else None
+    supervisor = Supervisor(out_dir / "logs")
+    dictionary = credentials.dictionary if credentials else None
+    supervisor.start(ProcessSpec("router", router_argv(endpoint, dictionary), {}))
+    for service in implemented_services():
+        extra = ["--seed", str(seed)] if service == "workcell_sim" else []
+        supervisor.start(
+            ProcessSpec(
+                service,
+                service_argv(service, cell, endpoint, extra),
+                identity_env(credentials, service),
+            )
+        )
+    return supervisor, endpoint, credentials
+
+
+def observer_session(endpoint: str, credentials: Credentials | None, timeout_s: float = 20.0):
+    settings = ServiceSettings(
+        cell="observer",
+        connect=[endpoint],
+        mode="client",
+        user="launcher" if credentials else None,
+        password_file=credentials.password_file("launcher") if credentials else None,
+    )
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return open_session(settings)
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def wait_alive(session: zenoh.Session, cell: str, services: tuple[str, ...], timeout_s: float):
+    deadline = time.monotonic() + timeout_s
+    alive: set[str] = set()
+    while time.monotonic() < deadline and alive != set(services):
+        for reply in session.liveliness().get(keys.alive_all(), timeout=1.0):
+            if reply.ok is not None:
+                _, service, _ = keys.parse_alive(str(reply.ok.key_expr))
+                alive.add(service)
+        time.sleep(0.2)
+    return alive
+
+
+class Progress:
+    def __init__(self, total_s: float) -> None:
+        self._total = total_s
+        self._tty = sys.stderr.isatty()
+        self._last_line = 0.0
+
+    def show(self, elapsed: float, text: str) -> None:
+        fraction = min(1.0, elapsed / self._total)
+        bar = "#" * int(30 * fraction) + "-" * (30 - int(30 * fraction))
+        line = f"[{bar}] {elapsed:5.1f}/{self._total:.0f} s  {text}"
+        if self._tty:
+            sys.stderr.write("\r" + line[:120].ljust(120))
+            sys.stderr.flush()
+        elif elapsed - self._last_line >= 5.0:
+            sys.stderr.write(line + "\n")
+            self._last_line = elapsed
+
+    def done(self) -> None:
+        if self._tty:
+            sys.stderr.write("\n")
+
+
+def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool) -> int:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    services = implemented_services()
+    supervisor, endpoint, credentials = start_cell(out_dir, cell, seed, auth)
+    interrupted = False
+    statuses = []
+    alive: set[str] = set()
+    observer = None
+    try:
+        session = observer_session(endpoint, credentials)
+        observer = CellObserver(session, cell)
+        alive = wait_alive(session, cell, services, 60.0)
+        if alive != set(services):
+            log.error("not alive after 60 s: %s", sorted(set(services) - alive))
+        progress = Progress(duration_s)
+        start = time.monotonic()
+        while (elapsed := time.monotonic() - start) < duration_s:
+            supervisor.poll()
+            progress.show(elapsed, _progress_text(observer))
+            time.sleep(0.25)
+        progress.done()
+        statuses = query_status(session, cell)
+    except KeyboardInterrupt:
+        interrupted = True
+        log.warning("interrupted: stopping every process")
+    finally:
+        codes = supervisor.stop()
+    summary = build_summary(observer, statuses, codes, alive, services, duration_s, interrupted)
+    summary["restarts"] = supervisor.restarts
+    write_outputs(out_dir, summary, observer)
+    sys.stdout.write(render_markdown(summary))
+    with contextlib.suppress(Exception):
+        if observer is not None:
+            observer.close()
+            session.close()
+    return 0 if all(c == 0 for c in codes.values()) and not interrupted else 1
+
+
+def run_cell(out_dir: Path, cell: str, seed: int, auth: bool) -> int:
+    supervisor, endpoint, _ = start_cell(out_dir, cell, seed, auth, port=7447)
+    log.info("cell %s running on %s; Ctrl-C stops it", cell, endpoint)
+    try:
+        while True:
+            supervisor.poll()
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    codes = supervisor.stop()
+    return 0 if all(c == 0 for c in codes.values()) else 1
+
+
+def _progress_text(observer: CellObserver) -> str:
+    frames = sum(s.count for k, s in observer.streams.items() if k.endswith("/depth"))
+    k = observer.k_series[-1][1] if observer.k_series else float("nan")
+    return f"depth frames {frames}  robot k {k:.2f}"
+
+
+def build_summary(observer, statuses, codes, alive, services, duration_s, interrupted) -> dict:
+    missing = [s for s in ALL_SERVICES if s not in services]
+    summary: dict = {
+        "duration_s": duration_s,
+        "interrupted": interrupted,
+        "services_running": sorted(alive),
+        "stages_not_built_yet": {s: f"issue {MISSING_STAGE_ISSUE.get(s, '?')}" for s in missing},
+        "exit_codes": codes,
+        "published": {},
+        "received_by_observer": {},
+    }
+    for status in statuses:
+        published = {k[10:]: v for k, v in status.counters.items() if k.startswith("published.")}
+        summary["published"][f"{status.service}/{status.instance}"] = published
+    if observer is None:
+        return summary
+    summary["received_by_observer"] = {k: s.summary() for k, s in sorted(observer.streams.items())}
+    series = observer.k_series
+    ks = np.array([k for _, k, _, _ in series]) if series else np.zeros(0)
+    summary["robot"] = {
+        "cycles": series[-1][2] if series else 0,
+        "k_mean": round(float(ks.mean()), 3) if ks.size else None,
+        "time_stopped_fraction": round(float((ks == 0).mean()), 3) if ks.size else None,
+        "k_over_time": _per_second(series),
+    }
+    lat = np.array(observer.override_latency_ms)
+    summary["capture_to_override_applied_ms"] = (
+        {
+            "p50": round(float(np.percentile(lat, 50)), 3),
+            "p99": round(float(np.percentile(lat, 99)), 3),
+        }
+        if lat.size
+        else "no override was applied: the safety FIS is not running"
+    )
+    distances = [d for _, d, _ in observer.truth_series if d is not None]
+    summary["true_min_distance_m"] = round(min(distances), 3) if distances else None
+    summary["reaches_seen"] = sorted({r for _, _, r in observer.truth_series if r >= 0})
+    return summary
+
+
+def _per_second(series: list[tuple[float, float, int, str]]) -> list[list[float]]:
+    out: list[list[float]] = []
+    next_t = 0.0
+    for t, k, _, _ in series:
+        if t >= next_t:
+            out.append([round(t, 1), round(k, 3)])
+            next_t = t + 1.0
+    return out
+
+
+def render_markdown(summary: dict) -> str:
+    lines = ["", "# Demo summary", ""]
+    lines.append(f"Services running: {', '.join(summary['services_running']) or 'none'}")
+    for stage, issue in summary["stages_not_built_yet"].items():
+        lines.append(f"Not built yet: {stage} ({issue})")
+    robot = summary.get("robot", {})
+    if robot:
+        lines.append(
+            f"Robot: {robot['cycles']} cycles, mean k {robot['k_mean']}, stopped "
+            f"{100 * (robot['time_stopped_fraction'] or 0):.0f} % of the time"
+        )
+        if "safety_fis" in summary["stages_not_built_yet"]:
+            lines.append("  (held still by its watchdog: no safety FIS, no override, no motion)")
+    lines.append(
+        f"Capture-to-override-applied latency: {summary.get('capture_to_override_applied_ms')}"
+    )
+    lines += [
+        "",
+        "| stream | received | rate Hz | latency p50 ms | p99 ms |",
+        "|---|---|---|---|---|",
+    ]
+    for stream, stats in summary.get("received_by_observer", {}).items():
+        lines.append(
+            f"| {stream} | {stats['received']} | {stats['rate_hz']} | "
+            f"{stats['latency_ms_p50']} | {stats['latency_ms_p99']} |"
+        )
+    lines.append("")
+    lines.append(f"True minimum human-robot distance: {summary.get('true_min_distance_m')} m")
+    lines.append(f"Regions reached into: {summary.get('reaches_seen')}")
+    lines.append(f"Exit codes: {summary['exit_codes']}")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out_dir: Path, summary: dict, observer: CellObserver | None) -> None:
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    (out_dir / "summary.md").write_text(render_markdown(summary))
+    if observer is None:
+        return
+    _plot(out_dir / "timeline.png", observer)
+    _snapshots(out_dir, observer)
+    log.info("summary written to %s", out_dir)
+
+
+def _plot(path: Path, observer: CellObserver) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_k, ax_d) = plt.subplots(2, 1, sharex=True, figsize=(9, 5))
+    if observer.k_series:
+        t, k = zip(*[(t, k) for t, k, _, _ in observer.k_series], strict=True)
+        ax_k.plot(t, k, lw=1)
+    ax_k.set_ylabel("applied k")
+    ax_k.set_ylim(-0.05, 1.05)
+    truth = [(t, d, r) for t, d, r in observer.truth_series if d is not None]
+    if truth:
+        t, d, r = zip(*truth, strict=True)
+        ax_d.plot(t, d, lw=1, label="true min distance")
+        reaching = np.array(r) >= 0
+        ax_d.fill_between(t, 0, max(d), where=reaching, alpha=0.2, label="reaching a box")
+        ax_d.legend(loc="upper right")
+    ax_d.set_ylabel("human-robot distance (m)")
+    ax_d.set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _snapshots(out_dir: Path, observer: CellObserver) -> None:
+    import cv2
+
+    for camera, frame in observer.latest_depth.items():
+        depth = frame.depth_mm.astype(np.float32)
+        scaled = np.clip(255 * (depth - 300) / 4500, 0, 255).astype(np.uint8)
+        image = cv2.applyColorMap(255 - scaled, cv2.COLORMAP_JET)
+        image[frame.depth_mm == 0] = 0
+        cv2.imwrite(str(out_dir / f"{camera}_depth.png"), image)
+    for camera, frame in observer.latest_thermal.items():
+        scaled = np.clip(255 * (frame.temperature_c - 18) / 30, 0, 255).astype(np.uint8)
+        cv2.imwrite(
+            str(out_dir / f"{camera}_thermal.png"), cv2.applyColorMap(scaled, cv2.COLORMAP_INFERNO)
+        )

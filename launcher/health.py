@@ -1,0 +1,33 @@
+"""Health checks for containers: a TCP port, or a service's liveliness token on this host."""
+
+from __future__ import annotations
+
+import socket
+
+import zenoh
+
+from common import keys
+from common.session import open_session
+from common.settings import ServiceSettings
+
+
+def tcp_alive(address: str, timeout_s: float = 2.0) -> bool:
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def service_alive(settings: ServiceSettings, service: str, timeout_s: float = 3.0) -> bool:
+    """True when an instance of `service` started on this host holds its liveliness token.
+
+    Instances are named `{host}-{pid}` by default, so the check matches this host's prefix
+    and a replica cannot pass for another.
+    """
+    host_prefix = settings.instance.rsplit("-", 1)[0]
+    selector = keys.alive(settings.cell, service, "x").rsplit("/", 1)[0] + f"/{host_prefix}-$*"
+    with open_session(settings) as session:
+        replies = session.liveliness().get(selector, timeout=timeout_s)
+        return any(isinstance(r.ok, zenoh.Sample) for r in replies)

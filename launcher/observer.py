@@ -1,0 +1,125 @@
+"""What the demo watches on the bus: rates, latencies, robot speed scaling, ground truth."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.codec import CodecError, decode
+from common.messages import DepthFrame, RobotState, SimTruth, SpeedOverride, ThermalFrame
+
+
+@dataclass
+class StreamStats:
+    count: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+    first_s: float | None = None
+    last_s: float | None = None
+    decode_errors: int = 0
+
+    def add(self, latency_ms: float) -> None:
+        now = time.monotonic()
+        self.count += 1
+        self.first_s = now if self.first_s is None else self.first_s
+        self.last_s = now
+        self.latencies_ms.append(latency_ms)
+
+    def rate_hz(self) -> float:
+        if self.count < 2 or self.first_s is None or self.last_s is None:
+            return 0.0
+        return (self.count - 1) / max(self.last_s - self.first_s, 1e-9)
+
+    def summary(self) -> dict[str, float | int]:
+        lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        return {
+            "received": self.count,
+            "rate_hz": round(self.rate_hz(), 2),
+            "latency_ms_p50": round(float(np.percentile(lat, 50)), 3),
+            "latency_ms_p99": round(float(np.percentile(lat, 99)), 3),
+            "decode_errors": self.decode_errors,
+        }
+
+
+class CellObserver:
+    """Subscribes to every stream of a cell and keeps what the demo summary needs."""
+
+    def __init__(self, session: zenoh.Session, cell: str) -> None:
+        self._lock = threading.Lock()
+        self.streams: dict[str, StreamStats] = defaultdict(StreamStats)
+        self.k_series: list[tuple[float, float, int, str]] = []  # (t, applied k, cycle, mode)
+        self.truth_series: list[tuple[float, float | None, int]] = []
+        self.override_latency_ms: list[float] = []
+        self.latest_depth: dict[str, DepthFrame] = {}
+        self.latest_thermal: dict[str, ThermalFrame] = {}
+        self._start = time.monotonic()
+        self._subs = [
+            session.declare_subscriber(keys.all_depth(cell), self._on_depth),
+            session.declare_subscriber(keys.all_thermal(cell), self._on_thermal),
+            session.declare_subscriber(keys.robot_state(cell), self._on_state),
+            session.declare_subscriber(keys.truth(cell), self._on_truth),
+            session.declare_subscriber(keys.override(cell), self._on_override),
+        ]
+
+    def _decode(self, model, sample, stream: str):
+        try:
+            return decode(model, sample.payload.to_bytes())
+        except CodecError:
+            with self._lock:
+                self.streams[stream].decode_errors += 1
+            return None
+
+    def _record(self, stream: str, source_stamp_ns: int) -> None:
+        with self._lock:
+            self.streams[stream].add((time.time_ns() - source_stamp_ns) / 1e6)
+
+    def _on_depth(self, sample: zenoh.Sample) -> None:
+        stream = str(sample.key_expr)
+        frame = self._decode(DepthFrame, sample, stream)
+        if frame is not None:
+            self._record(stream, frame.source_stamp_ns)
+            self.latest_depth[frame.camera] = frame
+
+    def _on_thermal(self, sample: zenoh.Sample) -> None:
+        stream = str(sample.key_expr)
+        frame = self._decode(ThermalFrame, sample, stream)
+        if frame is not None:
+            self._record(stream, frame.source_stamp_ns)
+            self.latest_thermal[frame.camera] = frame
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        state = self._decode(RobotState, sample, "robot/state")
+        if state is None:
+            return
+        self._record("robot/state", state.source_stamp_ns)
+        t = time.monotonic() - self._start
+        with self._lock:
+            self.k_series.append((t, state.applied_k, state.cycle, state.mode))
+            if state.override_source_stamp_ns is not None:
+                self.override_latency_ms.append(
+                    (state.stamp_ns - state.override_source_stamp_ns) / 1e6
+                )
+
+    def _on_truth(self, sample: zenoh.Sample) -> None:
+        truth = self._decode(SimTruth, sample, "sim/truth")
+        if truth is None:
+            return
+        self._record("sim/truth", truth.source_stamp_ns)
+        with self._lock:
+            self.truth_series.append(
+                (time.monotonic() - self._start, truth.min_distance_m, truth.reaching_region)
+            )
+
+    def _on_override(self, sample: zenoh.Sample) -> None:
+        override = self._decode(SpeedOverride, sample, "safety/override")
+        if override is not None:
+            self._record("safety/override", override.source_stamp_ns)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()

@@ -1,0 +1,195 @@
+"""The robot bridge node: speed overrides in, robot state out.
+
+Consumes `hrc/{cell}/safety/override` (and `hrc/{cell}/sim/clock` in lockstep); produces
+`hrc/{cell}/robot/state` at the control rate. Each control period it passes the overrides
+that arrived through the gate (stale, out-of-order and malformed ones are rejected and
+counted), feeds the watchdog with the accepted ones, lets the governor turn
+min(k_override, k_watchdog) into the applied k, writes it to the controller's speed-override
+register, steps the controller and publishes the state with the link spheres.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from common import keys
+from common.geometry import make_transform, rotation_from_rpy
+from common.messages import RobotState, SimClock, SpeedOverride
+from common.robot_model import RobotModel, sia5d
+from common.runtime import ServiceRuntime
+from services.robot_bridge.controller import ControllerAdapter, SimulatedController
+from services.robot_bridge.settings import RobotBridgeSettings
+from services.robot_bridge.speed_governor import OverrideGate, SpeedGovernor, Watchdog
+from services.robot_bridge.trajectory import default_sia5d_task
+
+log = logging.getLogger(__name__)
+SERVICE = "robot_bridge"
+
+
+def robot_model(settings: RobotBridgeSettings) -> RobotModel:
+    rotation = rotation_from_rpy(0.0, 0.0, settings.base_yaw)
+    base = make_transform(rotation, np.array([settings.base_x, settings.base_y, settings.base_z]))
+    return sia5d(base_transform=base)
+
+
+class RobotBridge:
+    """Wires the governor and a controller adapter to the bus."""
+
+    def __init__(
+        self,
+        runtime: ServiceRuntime,
+        settings: RobotBridgeSettings,
+        controller: ControllerAdapter | None = None,
+        model: RobotModel | None = None,
+    ) -> None:
+        self._runtime = runtime
+        self._settings = settings
+        self._model = model or robot_model(settings)
+        self._controller = controller or SimulatedController(
+            self._model, default_sia5d_task(self._model)
+        )
+        self._dt = 1.0 / settings.rate_hz
+        self._watchdog = Watchdog(settings.watchdog_timeout_s)
+        self._governor = SpeedGovernor(settings.stop_time_s, settings.rise_rate_per_s)
+        self._gate = OverrideGate(max_age_ns=int(settings.override_max_age_s * 1e9))
+        self._k_override = 0.0
+        self._override: SpeedOverride | None = None
+        self._override_received_ns: int | None = None
+        self._rejected = 0
+        self._latencies_ms: list[float] = []
+        self._now_ns = 0 if settings.clock == "lockstep" else time.time_ns()
+        self._was_moving = False
+
+        cell = settings.cell
+        self._overrides = runtime.queue(keys.override(cell), SpeedOverride, "override")
+        self._state_pub = runtime.publisher(keys.robot_state(cell), "robot_state", express=True)
+        self._clock = (
+            runtime.latest(keys.sim_clock(cell), SimClock, "sim_clock")
+            if settings.clock == "lockstep"
+            else None
+        )
+        runtime.add_status(self._status_details)
+        runtime.set_notes(self._notes)
+
+    # -- the control step ---------------------------------------------------------------------
+
+    def control_step(self, now_ns: int) -> RobotState:
+        """One control period ending at `now_ns`: gate, watchdog, governor, controller."""
+        with self._runtime.processing():
+            self._now_ns = now_ns
+            self._take_overrides(now_ns)
+            now_s = now_ns / 1e9
+            k_watchdog = self._watchdog.k_watchdog(now_s)
+            applied = self._governor.step(self._k_override, k_watchdog, self._dt)
+            self._controller.write_speed_override(applied)
+            self._controller.step(self._dt)
+            state = self._state(now_ns, k_watchdog, applied)
+            self._state_pub.put(state)
+        self._log_transitions(applied)
+        return state
+
+    def _take_overrides(self, now_ns: int) -> None:
+        for override in self._overrides.drain():
+            ok, reason = self._gate.accept(
+                override.seq, override.stamp_ns, override.k, now_ns, source="safety_fis"
+            )
+            if not ok:
+                self._rejected += 1
+                self._runtime.counters.add("overrides_rejected")
+                log.warning("rejected override seq %d: %s", override.seq, reason)
+                continue
+            self._k_override = override.k
+            self._override = override
+            self._override_received_ns = now_ns
+            self._watchdog.feed(now_ns / 1e9)
+            self._latencies_ms.append((now_ns - override.source_stamp_ns) / 1e6)
+            del self._latencies_ms[:-2048]
+
+    def _state(self, now_ns: int, k_watchdog: float, applied: float) -> RobotState:
+        q, q_dot = self._controller.read_joint_state()
+        centres, radii, link_index = self._model.link_spheres(q)
+        override = self._override
+        age = None if override is None else max(0.0, (now_ns - self._override_received_ns) / 1e9)
+        return RobotState(
+            cell=self._settings.cell,
+            seq=self._state_pub.next_seq(),
+            stamp_ns=now_ns,
+            source_stamp_ns=now_ns,
+            q=q,
+            q_dot=q_dot,
+            tcp_pose=self._controller.tcp,
+            link_spheres=np.column_stack([centres, radii]),
+            sphere_link=link_index.astype(np.int16),
+            link_names=self._model.link_names,
+            applied_k=applied,
+            k_override=self._k_override,
+            k_watchdog=k_watchdog,
+            mode=self._governor.mode.value,
+            override_age_s=age,
+            override_source_stamp_ns=None if override is None else override.source_stamp_ns,
+            overrides_rejected=self._rejected,
+            task_time_s=float(getattr(self._controller, "tau", 0.0)),
+            cycle=self._controller.cycle_count,
+            clock=self._settings.clock,
+        )
+
+    def _log_transitions(self, applied: float) -> None:
+        moving = applied > 0.0
+        if moving != self._was_moving:
+            if moving:
+                log.info("robot moving (k = %.2f)", applied)
+            else:
+                log.info("robot stopped: %s", self._stop_cause())
+        self._was_moving = moving
+
+    def _stop_cause(self) -> str:
+        if self._override is None:
+            return "no override received yet (is the safety FIS running?)"
+        if self._watchdog.expired(self._now_ns / 1e9):
+            return f"watchdog: no valid override for {self._settings.watchdog_timeout_s} s"
+        return f"override k = {self._k_override:.2f} ({self._override.reason or 'no reason'})"
+
+    # -- status -------------------------------------------------------------------------------
+
+    def _status_details(self) -> dict[str, float | int | str | None]:
+        latencies = np.array(self._latencies_ms[-1024:])
+        return {
+            "applied_k": self._governor.applied,
+            "mode": self._governor.mode.value,
+            "cycle": self._controller.cycle_count,
+            "capture_to_apply_ms_p50": float(np.percentile(latencies, 50))
+            if latencies.size
+            else None,
+            "capture_to_apply_ms_p99": float(np.percentile(latencies, 99))
+            if latencies.size
+            else None,
+        }
+
+    def _notes(self) -> tuple[str, ...]:
+        if self._governor.applied == 0.0:
+            return (f"held still: {self._stop_cause()}",)
+        return ()
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Run until the runtime's stop event: own timer, or the simulator's clock."""
+        if self._clock is None:
+            self._runtime.spin(self._dt, lambda: self.control_step(time.time_ns()))
+        else:
+            self._run_lockstep()
+
+    def _run_lockstep(self) -> None:
+        dt_ns = round(self._dt * 1e9)
+        stop = self._runtime.stop_event
+        while not stop.is_set():
+            if not self._clock.arrived.wait(0.1):
+                continue
+            tick = self._clock.take()
+            if tick is None:
+                continue
+            while self._now_ns + dt_ns <= tick.sim_time_ns:
+                self.control_step(self._now_ns + dt_ns)

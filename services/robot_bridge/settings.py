@@ -1,0 +1,32 @@
+"""Settings of the robot bridge."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from common.settings import ServiceSettings
+
+
+class RobotBridgeSettings(ServiceSettings):
+    rate_hz: float = Field(125.0, gt=0, le=1000, description="Control and state rate (Hz).")
+    clock: Literal["realtime", "lockstep"] = Field(
+        "realtime", description="realtime: own timer; lockstep: advance on the simulator's clock."
+    )
+    watchdog_timeout_s: float = Field(
+        0.1, gt=0, description="No valid override for this long stops the robot (s)."
+    )
+    override_max_age_s: float = Field(
+        0.1, gt=0, description="Overrides whose stamp is older than this are rejected (s)."
+    )
+    stop_time_s: float = Field(
+        0.3, gt=0, description="T_S: time to stop from full speed at constant deceleration (s)."
+    )
+    rise_rate_per_s: float = Field(
+        2.0, gt=0, description="Fastest increase of the applied speed scaling k (1/s)."
+    )
+    base_x: float = Field(0.0, description="Robot base position in the cell frame, x (m).")
+    base_y: float = Field(0.0, description="Robot base position in the cell frame, y (m).")
+    base_z: float = Field(0.0, description="Robot base position in the cell frame, z (m).")
+    base_yaw: float = Field(0.0, description="Robot base rotation about z in the cell (rad).")

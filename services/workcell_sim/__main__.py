@@ -1,0 +1,37 @@
+"""python -m services.workcell_sim: the simulated cell that the cameras see.
+
+Consumes the robot state on hrc/{cell}/robot/state (to render the robot where it is).
+Produces depth frames (kinect, realsense), thermal frames (thermal), camera info and the
+ground truth on hrc/{cell}/sim/truth. Clocks: realtime (cameras at --frame-rate-hz) or
+lockstep (one frame set after the robot bridge answered the sim/clock tick; deterministic
+for --seed).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from common.runtime import ServiceRuntime, configure_logging
+from common.settings import exit_with_error, load_settings
+from services.workcell_sim.motion import MotionSourceError
+from services.workcell_sim.service import SERVICE, WorkcellSim
+from services.workcell_sim.settings import WorkcellSimSettings
+
+PROG = "python -m services.workcell_sim"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    settings = load_settings(WorkcellSimSettings, argv, PROG, __doc__ or "")
+    configure_logging(settings.log_level)
+    with ServiceRuntime(SERVICE, settings) as runtime:
+        try:
+            sim = WorkcellSim(runtime, settings)
+        except MotionSourceError as exc:
+            exit_with_error(PROG, str(exc))
+        runtime.install_signal_handlers()
+        sim.run()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

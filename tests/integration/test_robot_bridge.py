@@ -1,0 +1,99 @@
+"""The robot bridge on an isolated in-process session, driven by overrides the test publishes."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from common import keys
+from common.codec import encode
+from common.messages import RobotState, SpeedOverride
+from common.runtime import ServiceRuntime
+from services.robot_bridge.service import RobotBridge
+from services.robot_bridge.settings import RobotBridgeSettings
+from tests.conftest import wait_for
+
+CELL = "it1"
+
+
+def override(seq: int, k: float, stamp_ns: int | None = None) -> SpeedOverride:
+    stamp = time.time_ns() if stamp_ns is None else stamp_ns
+    return SpeedOverride(
+        cell=CELL, seq=seq, stamp_ns=stamp, source_stamp_ns=stamp, k=k, separation_m=1.0,
+        warning_m=2.0, distance_m=3.0, alpha=1.0, v_h=1.6, v_r=0.5, t_r=0.1, t_s=0.3, b=0.07,
+        c=0.2, z_s=0.1, z_r=0.02, mode="constant",
+    )  # fmt: skip
+
+
+@pytest.fixture
+def bridge(isolated_session):
+    settings = RobotBridgeSettings(cell=CELL, instance="t0", mode="peer")
+    runtime = ServiceRuntime("robot_bridge", settings, session=isolated_session)
+    node = RobotBridge(runtime, settings)
+    states: list[RobotState] = []
+    runtime.latest(keys.robot_state(CELL), RobotState, "probe", on_message=states.append)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    yield isolated_session, states, runtime
+    runtime.close()
+    thread.join(5)
+
+
+class OverrideSource:
+    """Publishes overrides at 50 Hz from a thread until stopped, like a safety FIS would."""
+
+    def __init__(self, session, k: float) -> None:
+        self._publisher = session.declare_publisher(keys.override(CELL))
+        self.k = k
+        self.seq = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.02):
+            self.seq += 1
+            self._publisher.put(encode(override(self.seq, self.k)))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def test_held_still_without_overrides(bridge):
+    _, states, runtime = bridge
+    wait_for(lambda: len(states) > 30, what="robot states")
+    assert all(s.applied_k == 0.0 and s.mode == "stopped" for s in states)
+    assert np.allclose(states[0].q, states[-1].q)
+    assert any("held still" in note for note in runtime.status().notes)
+
+
+def test_moves_with_overrides_and_stops_when_they_stop(bridge):
+    session, states, _ = bridge
+    source = OverrideSource(session, k=1.0)
+    wait_for(lambda: states and states[-1].applied_k == 1.0, what="full speed")
+    moving = states[-1]
+    assert moving.mode == "full" and np.abs(moving.q_dot).max() > 0
+    source.stop()
+    stopped_at = time.monotonic()
+    wait_for(lambda: states[-1].applied_k == 0.0, timeout_s=2.0, what="stop")
+    elapsed = time.monotonic() - stopped_at
+    # Watchdog timeout (0.1 s) + braking from full speed (T_S = 0.3 s) + scheduling slack.
+    assert elapsed < 0.1 + 0.3 + 0.25
+    assert np.abs(states[-1].q_dot).max() == 0.0
+
+
+def test_rejects_stale_and_out_of_order_overrides(bridge):
+    session, states, _ = bridge
+    publisher = session.declare_publisher(keys.override(CELL))
+    publisher.put(encode(override(1, 1.0, stamp_ns=time.time_ns() - 500_000_000)))
+    wait_for(lambda: states and states[-1].overrides_rejected >= 1, what="stale rejected")
+    publisher.put(encode(override(10, 0.5)))
+    wait_for(lambda: states[-1].k_override == 0.5, what="fresh accepted")
+    older = time.time_ns() - 20_000_000
+    publisher.put(encode(override(9, 1.0, stamp_ns=older)))
+    wait_for(lambda: states[-1].overrides_rejected >= 2, what="out of order rejected")
+    assert states[-1].k_override == 0.5
