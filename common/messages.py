@@ -223,6 +223,9 @@ class SimClock(Message):
 
     step: Annotated[int, Field(ge=0)]
     sim_time_ns: Stamp
+    # The newest override the simulator saw before this tick: the bridge takes it into
+    # account before stepping, so a lockstep run does not depend on delivery order.
+    override_stamp_ns: Stamp | None = None
 
 
 class ServiceStatus(Message):

@@ -21,7 +21,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Generic, Self, TypeVar
+from typing import Generic, Protocol, Self, TypeVar
 
 import numpy as np
 import zenoh
@@ -29,7 +29,7 @@ import zenoh
 from common import keys
 from common.codec import CodecError, decode, encode
 from common.messages import Message, ServiceStatus
-from common.session import open_session
+from common.session import SessionStopped, open_session
 from common.settings import ServiceSettings, config_digest
 
 log = logging.getLogger(__name__)
@@ -184,6 +184,8 @@ class ServiceRuntime:
         service: str,
         settings: ServiceSettings,
         session: zenoh.Session | None = None,
+        *,
+        handle_signals: bool = False,
     ) -> None:
         self.service = service
         self.settings = settings
@@ -193,8 +195,10 @@ class ServiceRuntime:
         self._throttled = ThrottledLog(logging.getLogger(f"services.{service}"))
         self._started = time.monotonic()
         self._processing_s: deque[float] = deque(maxlen=2048)
+        if handle_signals:
+            self.install_signal_handlers()
         self._owns_session = session is None
-        self.session = open_session(settings) if session is None else session
+        self.session = open_session(settings, self.stop_event) if session is None else session
         self._declared: list[object] = []
         self._status_hooks: list[Callable[[], dict[str, float | int | str | None]]] = []
         self._notes: Callable[[], tuple[str, ...]] = tuple
@@ -385,6 +389,26 @@ class ServiceRuntime:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class Node(Protocol):
+    """A service's node: wired to the bus in `__init__`, working in `run` until stopped."""
+
+    def run(self) -> None: ...
+
+
+S = TypeVar("S", bound=ServiceSettings)
+
+
+def run_service(service: str, settings: S, build: Callable[[ServiceRuntime, S], Node]) -> int:
+    """The lifecycle of a service process: logs, runtime, node, run until SIGTERM/SIGINT."""
+    configure_logging(settings.log_level)
+    try:
+        with ServiceRuntime(service, settings, handle_signals=True) as runtime:
+            build(runtime, settings).run()
+    except SessionStopped:
+        log.info("%s stopped before it could connect", service)
+    return 0
 
 
 def configure_logging(level: str) -> None:

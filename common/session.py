@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
+import time
 from typing import Any, Literal
 
 import zenoh
@@ -28,6 +30,10 @@ def isolated_config() -> zenoh.Config:
 
 def config_from_settings(settings: ServiceSettings) -> zenoh.Config:
     """The zenoh configuration a service's settings ask for."""
+    return zenoh.Config.from_json5(json.dumps(_values(settings)))
+
+
+def _values(settings: ServiceSettings) -> dict[str, Any]:
     if settings.mode == "client" and not settings.connect:
         raise ValueError("client mode needs --connect (HRC_CONNECT) with the router's endpoint")
     values = _base(settings.mode, settings.connect, settings.listen)
@@ -39,7 +45,7 @@ def config_from_settings(settings: ServiceSettings) -> zenoh.Config:
     if settings.tls_root_ca is not None:
         tls = {"root_ca_certificate": str(settings.tls_root_ca)}
         values.setdefault("transport", {})["link"] = {"tls": tls}
-    return zenoh.Config.from_json5(json.dumps(values))
+    return values
 
 
 def _base(mode: str, connect: list[str], listen: list[str]) -> dict[str, Any]:
@@ -51,9 +57,42 @@ def _base(mode: str, connect: list[str], listen: list[str]) -> dict[str, Any]:
     }
 
 
-def open_session(settings: ServiceSettings | None) -> zenoh.Session:
-    """Open a session from settings, or an isolated one when settings is None."""
-    config = isolated_config() if settings is None else config_from_settings(settings)
-    where = "isolated" if settings is None else f"{settings.mode} {settings.connect}"
-    log.debug("opening zenoh session (%s)", where)
-    return zenoh.open(config)
+class SessionStopped(Exception):
+    """Asked to stop while still waiting for the router."""
+
+
+def open_session(
+    settings: ServiceSettings | None,
+    stop: threading.Event | None = None,
+    retry_s: float = 0.5,
+) -> zenoh.Session:
+    """Open a session from settings, or an isolated one when settings is None.
+
+    With a `stop` event, a router that is not up yet (or not reachable) is waited for, since
+    no service may assume another is running: the attempt is retried every `retry_s` until it
+    succeeds or `stop` is set (then `SessionStopped`). Without one, the first error raises.
+    """
+    if settings is None:
+        return zenoh.open(isolated_config())
+    config_json = json.dumps(_values(settings))
+    started = time.monotonic()
+    last_report = -1e9
+    while True:
+        try:
+            session = zenoh.open(zenoh.Config.from_json5(config_json))
+        except zenoh.ZError as exc:
+            if stop is None:
+                raise
+            if time.monotonic() - last_report > 10.0:
+                log.warning(
+                    "cannot reach %s (%s); retrying every %.1f s (wrong credentials also "
+                    "look like this: check the router's log)", settings.connect,
+                    str(exc).split(" at ")[0], retry_s,
+                )  # fmt: skip
+                last_report = time.monotonic()
+            if stop.wait(retry_s):
+                raise SessionStopped from None
+            continue
+        if time.monotonic() - started > 1.0:
+            log.info("connected to %s", settings.connect)
+        return session

@@ -78,10 +78,18 @@ def observer_session(endpoint: str, credentials: Credentials | None, timeout_s: 
             time.sleep(0.2)
 
 
-def wait_alive(session: zenoh.Session, cell: str, services: tuple[str, ...], timeout_s: float):
+def wait_alive(
+    session: zenoh.Session,
+    services: tuple[str, ...],
+    timeout_s: float,
+    supervisor: Supervisor | None = None,
+) -> set[str]:
+    """The services that hold a liveliness token, once all do or after the timeout."""
     deadline = time.monotonic() + timeout_s
     alive: set[str] = set()
     while time.monotonic() < deadline and alive != set(services):
+        if supervisor is not None:
+            supervisor.poll()
         for reply in session.liveliness().get(keys.alive_all(), timeout=1.0):
             if reply.ok is not None:
                 _, service, _ = keys.parse_alive(str(reply.ok.key_expr))
@@ -123,7 +131,7 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
     try:
         session = observer_session(endpoint, credentials)
         observer = CellObserver(session, cell)
-        alive = wait_alive(session, cell, services, 60.0)
+        alive = wait_alive(session, services, 60.0, supervisor)
         if alive != set(services):
             log.error("not alive after 60 s: %s", sorted(set(services) - alive))
         progress = Progress(duration_s)

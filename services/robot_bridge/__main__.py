@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from common.runtime import ServiceRuntime, configure_logging
+from common.runtime import run_service
 from common.settings import load_settings
 from services.robot_bridge.service import SERVICE, RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
@@ -19,12 +19,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     settings = load_settings(
         RobotBridgeSettings, argv, "python -m services.robot_bridge", __doc__ or ""
     )
-    configure_logging(settings.log_level)
-    with ServiceRuntime(SERVICE, settings) as runtime:
-        bridge = RobotBridge(runtime, settings)
-        runtime.install_signal_handlers()
-        bridge.run()
-    return 0
+    return run_service(SERVICE, settings, RobotBridge)
 
 
 if __name__ == "__main__":

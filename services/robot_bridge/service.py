@@ -59,6 +59,8 @@ class RobotBridge:
         self._override: SpeedOverride | None = None
         self._override_received_ns: int | None = None
         self._rejected = 0
+        self._pending: list[SpeedOverride] = []
+        self._newest_override_stamp = -1
         self._latencies_ms: list[float] = []
         self._now_ns = 0 if settings.clock == "lockstep" else time.time_ns()
         self._was_moving = False
@@ -71,12 +73,13 @@ class RobotBridge:
             if settings.clock == "lockstep"
             else None
         )
+        self._last_state = self._state(self._now_ns, 0.0, 0.0)
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
     # -- the control step ---------------------------------------------------------------------
 
-    def control_step(self, now_ns: int) -> RobotState:
+    def control_step(self, now_ns: int, publish: bool = True) -> RobotState:
         """One control period ending at `now_ns`: gate, watchdog, governor, controller."""
         with self._runtime.processing():
             self._now_ns = now_ns
@@ -87,12 +90,27 @@ class RobotBridge:
             self._controller.write_speed_override(applied)
             self._controller.step(self._dt)
             state = self._state(now_ns, k_watchdog, applied)
-            self._state_pub.put(state)
+            self._last_state = state
+            if publish:
+                self._state_pub.put(state)
         self._log_transitions(applied)
         return state
 
+    def _await_override(self, stamp_ns: int, timeout_s: float = 1.0) -> None:
+        """Lockstep: hold the tick until the override the simulator saw has arrived here."""
+        deadline = time.monotonic() + timeout_s
+        while self._newest_override_stamp < stamp_ns and time.monotonic() < deadline:
+            override = self._overrides.get(timeout=0.01)
+            if override is not None:
+                self._pending.append(override)
+                self._newest_override_stamp = max(self._newest_override_stamp, override.stamp_ns)
+
     def _take_overrides(self, now_ns: int) -> None:
-        for override in self._overrides.drain():
+        arrived = self._overrides.drain()
+        for override in arrived:
+            self._newest_override_stamp = max(self._newest_override_stamp, override.stamp_ns)
+        pending, self._pending = [*self._pending, *arrived], []
+        for override in pending:
             ok, reason = self._gate.accept(
                 override.seq, override.stamp_ns, override.k, now_ns, source="safety_fis"
             )
@@ -191,5 +209,11 @@ class RobotBridge:
             tick = self._clock.take()
             if tick is None:
                 continue
-            while self._now_ns + dt_ns <= tick.sim_time_ns:
-                self.control_step(self._now_ns + dt_ns)
+            if tick.override_stamp_ns is not None:
+                self._await_override(tick.override_stamp_ns)
+            # One answer per tick: the state at the tick, after every control period to it.
+            steps = max(0, (tick.sim_time_ns - self._now_ns) // dt_ns)
+            for i in range(steps):
+                self.control_step(self._now_ns + dt_ns, publish=i == steps - 1)
+            if steps == 0:
+                self._state_pub.put(self._last_state)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from common.runtime import ServiceRuntime, configure_logging
+from common.runtime import run_service
 from common.settings import exit_with_error, load_settings
 from services.workcell_sim.motion import MotionSourceError
 from services.workcell_sim.service import SERVICE, WorkcellSim
@@ -22,15 +22,10 @@ PROG = "python -m services.workcell_sim"
 
 def main(argv: Sequence[str] | None = None) -> int:
     settings = load_settings(WorkcellSimSettings, argv, PROG, __doc__ or "")
-    configure_logging(settings.log_level)
-    with ServiceRuntime(SERVICE, settings) as runtime:
-        try:
-            sim = WorkcellSim(runtime, settings)
-        except MotionSourceError as exc:
-            exit_with_error(PROG, str(exc))
-        runtime.install_signal_handlers()
-        sim.run()
-    return 0
+    try:
+        return run_service(SERVICE, settings, WorkcellSim)
+    except MotionSourceError as exc:
+        exit_with_error(PROG, str(exc))
 
 
 if __name__ == "__main__":

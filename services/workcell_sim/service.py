@@ -193,11 +193,6 @@ class WorkcellSim:
         """Advance the robot to `sim_ns` and wait for its answer (and the override's)."""
         previous = self._robot.peek()
         previous_stamp = -1 if previous is None else previous.stamp_ns
-        self._clock_pub.put(
-            SimClock(cell=self._settings.cell, seq=self._clock_pub.next_seq(), stamp_ns=sim_ns,
-                     source_stamp_ns=sim_ns, step=self._step, sim_time_ns=sim_ns)
-        )  # fmt: skip
-        self._await("robot state", lambda: _stamp(self._robot.peek()) > previous_stamp)
         if self._settings.lockstep_await_override and self._last_frame_stamp_ns >= 0:
             frame_stamp = self._last_frame_stamp_ns
             self._await(
@@ -206,6 +201,13 @@ class WorkcellSim:
                     (o := self._override.peek()) is not None and o.source_stamp_ns >= frame_stamp
                 ),
             )
+        override = self._override.peek()
+        self._clock_pub.put(
+            SimClock(cell=self._settings.cell, seq=self._clock_pub.next_seq(), stamp_ns=sim_ns,
+                     source_stamp_ns=sim_ns, step=self._step, sim_time_ns=sim_ns,
+                     override_stamp_ns=None if override is None else override.stamp_ns)
+        )  # fmt: skip
+        self._await("robot state", lambda: _stamp(self._robot.peek()) > previous_stamp)
 
     def _await(self, what: str, condition) -> None:
         deadline = time.monotonic() + self._settings.lockstep_timeout_s

@@ -120,6 +120,11 @@ def nearest_hand(region: int) -> Hand:
     return "left" if REGION_CENTRES[region, 1] < 0 else "right"
 
 
+def _station_outward(hand: str) -> Vec:
+    """The hand's lateral side for a worker facing -x: right is +y."""
+    return np.array([0.0, 1.0 if hand == "right" else -1.0, 0.0])
+
+
 def _unit(v: Vec) -> Vec:
     return v / np.linalg.norm(v)
 
@@ -302,6 +307,11 @@ class WorkerScript:
             return self.duration_s
         return max(self.arrived_s, self.duration_s - (SETTLE_S + TURN_S + self.walk_s))
 
+    @property
+    def gone_s(self) -> float:
+        """When a leaving worker has walked out of the cell (never, if it stays)."""
+        return self.leave_s + SETTLE_S + TURN_S + self.walk_s if self.walk_out else np.inf
+
     @classmethod
     def generate(
         cls,
@@ -407,17 +417,31 @@ class _State:
     flat: dict[str, float] = field(default_factory=lambda: {"left": 1.0, "right": 1.0})
 
 
-def _torso_axes(heading: float, pitch: float, twist: float, roll: float) -> tuple[Vec, Vec, Vec]:
-    """Forward, right and up of the upper body; twist > 0 brings the right shoulder forward."""
+def _cos_sin(angle: ArrayLike) -> tuple[Vec, Vec]:
+    """Cosine and sine with a trailing axis, to scale 3-vectors by (arrays of) angles."""
+    a = np.asarray(angle, dtype=float)[..., None]
+    return np.cos(a), np.sin(a)
+
+
+def _torso_axes(
+    heading: float, pitch: ArrayLike, twist: ArrayLike, roll: ArrayLike = 0.0
+) -> tuple[Vec, Vec, Vec]:
+    """Forward, right and up of the upper body; twist > 0 brings the right shoulder forward.
+
+    ``pitch``, ``twist`` and ``roll`` may be arrays: the axes then have shape (..., 3).
+    """
     f0 = np.array([np.cos(heading), np.sin(heading), 0.0])
     r0 = np.array([np.sin(heading), -np.cos(heading), 0.0])
     u0 = np.array([0.0, 0.0, 1.0])
-    f1 = np.cos(twist) * f0 - np.sin(twist) * r0
-    r1 = np.cos(twist) * r0 + np.sin(twist) * f0
-    u2 = np.cos(pitch) * u0 + np.sin(pitch) * f1
-    f2 = np.cos(pitch) * f1 - np.sin(pitch) * u0
-    u3 = np.cos(roll) * u2 + np.sin(roll) * r1
-    r3 = np.cos(roll) * r1 - np.sin(roll) * u2
+    ct, st = _cos_sin(twist)
+    cp, sp = _cos_sin(pitch)
+    cr, sr = _cos_sin(roll)
+    f1 = ct * f0 - st * r0
+    r1 = ct * r0 + st * f0
+    u2 = cp * u0 + sp * f1
+    f2 = cp * f1 - sp * u0
+    u3 = cr * u2 + sr * r1
+    r3 = cr * r1 - sr * u2
     return f2, r3, u3
 
 
@@ -446,19 +470,11 @@ def _shoulders_grid(
     pelvis: Vec, heading: float, local: dict[str, Vec], pitch: Vec, twist: Vec
 ) -> dict[str, Vec]:
     """Shoulder positions for every (pitch, twist) pair of a grid: arrays (..., 3)."""
-    f0 = np.array([np.cos(heading), np.sin(heading), 0.0])
-    r0 = np.array([np.sin(heading), -np.cos(heading), 0.0])
-    u0 = np.array([0.0, 0.0, 1.0])
-    ct, st = np.cos(twist)[..., None], np.sin(twist)[..., None]
-    cp, sp = np.cos(pitch)[..., None], np.sin(pitch)[..., None]
-    f1 = ct * f0 - st * r0
-    r1 = ct * r0 + st * f0
-    u2 = cp * u0 + sp * f1
-    f2 = cp * f1 - sp * u0
+    f, r, u = _torso_axes(heading, pitch, twist)
     out = {}
     for hand in HANDS:
         v = local[f"{_PREFIX[hand]}_shoulder"]
-        out[hand] = pelvis + v[0] * f2 + v[1] * r1 + v[2] * u2
+        out[hand] = pelvis + v[0] * f + v[1] * r + v[2] * u
     return out
 
 
@@ -545,7 +561,12 @@ class Worker:
 
     @classmethod
     def from_seed(
-        cls, seed: int, duration_s: float = 60.0, *, vary_body: bool = True, **script_kwargs
+        cls,
+        seed: int,
+        duration_s: float = 60.0,
+        *,
+        vary_body: bool = True,
+        **script_kwargs: bool | float,
     ) -> Worker:
         """A worker whose script and (when ``vary_body``) body both come from ``seed``."""
         script = WorkerScript.generate(seed, duration_s, **script_kwargs)
@@ -594,10 +615,7 @@ class Worker:
         return self._reaches
 
     def present_at(self, t: float) -> bool:
-        s = self.script
-        if not s.present or t < 0.0:
-            return False
-        return not (s.walk_out and t > s.leave_s + SETTLE_S + TURN_S + s.walk_s)
+        return self.script.present and 0.0 <= t <= self.script.gone_s
 
     def _event_index_at(self, t: float) -> int | None:
         i = bisect.bisect_right(self._starts, t) - 1
@@ -749,8 +767,7 @@ class Worker:
     @staticmethod
     def _lifted_via(start: Vec, goal: Vec, lift_z: float, lateral: float, hand: str) -> Vec:
         """Via point for a path along the table: lifted to ``lift_z`` and a little outwards."""
-        outward = np.array([0.0, 1.0 if hand == "right" else -1.0, 0.0])
-        via = _lerp(start, goal, 0.55) + outward * lateral
+        via = _lerp(start, goal, 0.55) + _station_outward(hand) * lateral
         via[2] = max(via[2], lift_z)
         return via
 
@@ -762,9 +779,8 @@ class Worker:
         its nearer end (never more than a forearm's length), swinging out sideways and then
         forwards as far as needed, but never over a box.
         """
-        outward = np.array([0.0, 1.0 if hand == "right" else -1.0, 0.0])
-        upright = _State(self._station, np.pi, self._rest_pitch, 0.0, 0.0, {})
-        shoulder = _place_torso(upright, self._local)[0][f"{_PREFIX[hand]}_shoulder"]
+        outward = _station_outward(hand)
+        shoulder = self._station_shoulder(hand, self._rest_pitch)
         ends = min(np.linalg.norm(start - shoulder), np.linalg.norm(goal - shoulder))
         clearance = min(self.dims.forearm_length + self.dims.hand_centre_offset, 0.98 * ends)
         s = np.linspace(0.0, 1.0, 41)[:, None]
@@ -784,10 +800,15 @@ class Worker:
                     best, best_gap = via, gap
         return best
 
+    def _station_shoulder(self, hand: str, pitch: float) -> Vec:
+        """The hand's shoulder at the station with the torso pitched forward by ``pitch``."""
+        f, r, u = _torso_axes(np.pi, pitch, 0.0)
+        v = self._local[f"{_PREFIX[hand]}_shoulder"]
+        return self._station + v[0] * f + v[1] * r + v[2] * u
+
     def _wrist_goal(self, hand: str, goal: Vec, tilt: float, flat: float = 1.0) -> Vec:
         """Where the wrist goes for the hand to reach ``goal``, judged from the upright torso."""
-        upright = _State(self._station, np.pi, 0.0, 0.0, 0.0, {})
-        shoulder = _place_torso(upright, self._local)[0][f"{_PREFIX[hand]}_shoulder"]
+        shoulder = self._station_shoulder(hand, 0.0)
         direction = _hand_direction(shoulder, goal, FORWARD, tilt, flat)
         return goal - direction * self.dims.hand_centre_offset
 
@@ -842,8 +863,10 @@ class Worker:
         if event.kind == "scratch_head":
             return torso["head"] + outward * 0.09 + up * (0.03 + 0.04 * a) - forward * 0.02
         if event.kind == "adjust":
+            # Clothing at the middle of the chest, just across the midline: near the hand's own
+            # shoulder the arm would have to fold completely.
             front = torso["sternum"] + forward * (self.dims.chest_radius + 0.04)
-            return front + up * (0.05 + 0.1 * a) + outward * 0.05
+            return front + up * (0.08 * a) - outward * 0.05
         if event.kind == "tool_reach":
             side = 1.0 if event.hand == "right" else -1.0
             return np.array([0.92 + 0.06 * a, side * (0.40 + 0.08 * a), TABLE_Z + 0.05])

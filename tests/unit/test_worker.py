@@ -260,6 +260,18 @@ def test_capsule_lengths_are_constant_over_time():
     assert lengths[0][names.index("l_forearm")] == pytest.approx(w.dims.forearm_length)
 
 
+def test_motion_is_smooth_without_elbow_flips():
+    # An IK flip or a path through the shoulder shows up as a keypoint jumping between frames.
+    for seed in (0, 1):
+        w = worker(seed)
+        previous = None
+        for t in np.arange(0.0, w.duration_s, 0.025):
+            pose = w.pose_at(t)
+            if pose is not None and previous is not None:
+                assert np.linalg.norm(pose.points - previous.points, axis=1).max() < 5.0 * 0.025
+            previous = pose
+
+
 def test_walks_in_from_outside_and_out_again():
     w = worker(3)
     s = w.script
