@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
-from pydantic import Field, ValidationError, field_validator
+from pydantic import BeforeValidator, Field, ValidationError
 from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
@@ -49,7 +49,15 @@ def default_instance() -> str:
     return f"{host}-{os.getpid()}"
 
 
-EndpointList = Annotated[list[str], NoDecode]
+def _split_commas(value: Any) -> Any:
+    if isinstance(value, str):
+        return [part.strip() for part in value.split(",") if part.strip()]
+    return value
+
+
+# A list given as "a,b,c" on the command line or in an HRC_* variable (not as JSON).
+CommaList = Annotated[list[str], NoDecode, BeforeValidator(_split_commas)]
+EndpointList = CommaList
 
 
 class ServiceSettings(BaseSettings):
@@ -90,13 +98,6 @@ class ServiceSettings(BaseSettings):
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = Field(
         "INFO", description="Log level."
     )
-
-    @field_validator("connect", "listen", mode="before")
-    @classmethod
-    def _split_endpoints(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            return [part.strip() for part in value.split(",") if part.strip()]
-        return value
 
     @classmethod
     def settings_customise_sources(

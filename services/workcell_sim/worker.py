@@ -51,7 +51,9 @@ TABLE_Z = 0.0
 FLOOR_Z = -0.80
 ROW_X = (0.45, 0.70)  # row 0 is the far row (nearer the robot)
 COL_Y = (-0.30, 0.0, 0.30)  # col 0 is on the worker's left
-BOX_HALF_SIZE = (0.10, 0.13)  # half depth (x) and half width (y) of a box footprint
+# Half depth (x) and half width (y) of a box footprint: 0.16 m x 0.20 m boxes, as scene.py's
+# CellLayout draws them (keep the two in step).
+BOX_HALF_SIZE = (0.08, 0.10)
 BOX_TOP_Z = 0.08
 REGION_HEADROOM = 0.25
 REGION_TOP_Z = BOX_TOP_Z + REGION_HEADROOM
@@ -62,7 +64,8 @@ SHARED_AREA_Y = (COL_Y[0] - BOX_HALF_SIZE[1], COL_Y[-1] + BOX_HALF_SIZE[1])
 
 STATION_XY = (1.15, 0.0)
 ENTRY_X = 2.5  # where a walking worker appears or disappears, outside the cell
-REST_HAND_X = 0.96
+TABLE_EDGE_X = 0.95  # the worker's edge of the table
+REST_HAND_X = 0.91  # palm centres of resting hands, just inside the table edge
 
 # --- Motion parameters -------------------------------------------------------------------
 REACH_MARGIN = 0.97  # fraction of the arm's length used at a grasp; the rest is slack
@@ -869,7 +872,8 @@ class Worker:
             return front + up * (0.08 * a) - outward * 0.05
         if event.kind == "tool_reach":
             side = 1.0 if event.hand == "right" else -1.0
-            return np.array([0.92 + 0.06 * a, side * (0.40 + 0.08 * a), TABLE_Z + 0.05])
+            x = TABLE_EDGE_X - 0.09 + 0.06 * a  # on the worker's side of the table
+            return np.array([x, side * (0.40 + 0.08 * a), TABLE_Z + 0.05])
         return None
 
     def _plan_idle(self, event: IdleMotion):

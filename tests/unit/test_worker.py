@@ -300,7 +300,7 @@ def test_standing_keypoints_match_the_cell_heights():
     assert 0.75 < pose["head"][2] < 0.90
     assert pose["pelvis"][2] == pytest.approx(0.15, abs=0.01)
     for hand in ("l_hand", "r_hand"):
-        assert pose[hand][0] == pytest.approx(0.96, abs=0.03) and 0.0 < pose[hand][2] < 0.1
+        assert pose[hand][0] == pytest.approx(0.91, abs=0.03) and 0.0 < pose[hand][2] < 0.1
     assert pose["r_hand"][1] > 0 > pose["l_hand"][1], "facing -x the right hand is at +y"
 
 
