@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from common.runtime import run_service
 from common.settings import exit_with_error, load_settings
-from services.workcell_sim.motion import MotionSourceError
+from services.workcell_sim.motion import MotionSourceError, motion_source
 from services.workcell_sim.service import SERVICE, WorkcellSim
 from services.workcell_sim.settings import WorkcellSimSettings
 
@@ -23,9 +23,11 @@ PROG = "python -m services.workcell_sim"
 def main(argv: Sequence[str] | None = None) -> int:
     settings = load_settings(WorkcellSimSettings, argv, PROG, __doc__ or "")
     try:
-        return run_service(SERVICE, settings, WorkcellSim)
+        # Built before connecting, so a bad motion source fails at once with exit code 2.
+        motion = motion_source(settings) if settings.worker else None
     except MotionSourceError as exc:
         exit_with_error(PROG, str(exc))
+    return run_service(SERVICE, settings, lambda rt, s: WorkcellSim(rt, s, motion))
 
 
 if __name__ == "__main__":

@@ -54,10 +54,10 @@ class ProceduralEpisodes:
 def motion_source(settings: WorkcellSimSettings):
     if settings.motion == "procedural":
         return ProceduralEpisodes(settings.seed)
-    return mocap_source(settings.mocap_path, settings.mocap_participants)
+    return mocap_source(settings.mocap_path, settings.mocap_participants, settings.seed)
 
 
-def mocap_source(root: Path, participants: list[str]):
+def mocap_source(root: Path, participants: list[str], seed: int):
     from services.workcell_sim.mocap_replay import MocapSequence
 
     if not root.is_dir():
@@ -65,4 +65,7 @@ def mocap_source(root: Path, participants: list[str]):
             f"motion capture folder {root} not found: pass --mocap-path (HRC_MOCAP_PATH) "
             "pointing at the UE ADL database (ADL0NN/ folders of trial CSVs)"
         )
-    return MocapSequence(root, participants)
+    try:
+        return MocapSequence(root, participants, seed)
+    except ValueError as exc:
+        raise MotionSourceError(str(exc)) from None

@@ -58,10 +58,12 @@ def camera_info(cell: str, camera: CameraSpec, seq: int, stamp_ns: int, mounted_
 class WorkcellSim:
     """Wires the simulated cell to the bus."""
 
-    def __init__(self, runtime: ServiceRuntime, settings: WorkcellSimSettings) -> None:
+    def __init__(self, runtime: ServiceRuntime, settings: WorkcellSimSettings, motion=None) -> None:
         self._runtime = runtime
         self._settings = settings
-        self._motion = motion_source(settings) if settings.worker else None
+        if motion is None and settings.worker:
+            motion = motion_source(settings)
+        self._motion = motion
         self._world = Workcell(self._motion, seed=settings.seed, decoys=settings.decoys)
         self._robot_model = sia5d()
         self._period_ns = round(1e9 / settings.frame_rate_hz)

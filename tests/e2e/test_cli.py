@@ -1,0 +1,49 @@
+"""The command-line contract of every service: --help, and exit code 2 on bad options."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.e2e
+MODULES = ("services.router", "services.robot_bridge", "services.workcell_sim", "launcher")
+
+
+def _run(*argv: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *argv], cwd=REPO, capture_output=True,
+                          text=True, timeout=60, env=env)  # fmt: skip
+
+
+@pytest.mark.parametrize("module", MODULES)
+def test_help(module):
+    result = _run(module, "--help")
+    assert result.returncode == 0
+    assert "usage:" in result.stdout
+    if module.startswith("services.") and module != "services.router":
+        assert "HRC_CELL" in result.stdout and "HRC_CONNECT" in result.stdout
+
+
+@pytest.mark.parametrize("module", MODULES[:3])
+def test_bad_option_exits_2(module):
+    result = _run(module, "--definitely-not-an-option")
+    assert result.returncode == 2
+    assert "error" in result.stderr
+
+
+def test_bad_environment_exits_2():
+    import os
+
+    result = _run("services.robot_bridge", env={**os.environ, "HRC_RATE_HZ": "fast"})
+    assert result.returncode == 2
+    assert "HRC_RATE_HZ" in result.stderr
+
+
+def test_mocap_without_data_exits_2(tmp_path):
+    result = _run("services.workcell_sim", "--mode", "peer", "--motion", "mocap",
+                  "--mocap-path", str(tmp_path / "nowhere"))  # fmt: skip
+    assert result.returncode == 2
+    assert "motion capture folder" in result.stderr

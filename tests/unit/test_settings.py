@@ -1,0 +1,73 @@
+import pytest
+from pydantic import Field
+
+from common.settings import ServiceSettings, build_parser, load_settings
+from services.robot_bridge.settings import RobotBridgeSettings
+from services.router.__main__ import RouterSettings
+from services.workcell_sim.settings import WorkcellSimSettings
+
+ALL = (ServiceSettings, RobotBridgeSettings, WorkcellSimSettings, RouterSettings)
+
+
+class Demo(ServiceSettings):
+    rate_hz: float = Field(125.0, gt=0, description="Rate.")
+    hold: bool = Field(False, description="Hold.")
+
+
+@pytest.mark.parametrize("model", ALL, ids=lambda m: m.__name__)
+def test_help_documents_every_field_with_its_variable(model):
+    text = build_parser(model, "prog", "desc").format_help()
+    for name in model.model_fields:
+        assert "--" + name.replace("_", "-") in text
+        assert "HRC_" + name.upper() in text
+
+
+def test_precedence_flag_over_environment_over_file(tmp_path, monkeypatch):
+    config = tmp_path / "c.yaml"
+    config.write_text("rate_hz: 5\ncell: from-file\nhold: true\n")
+    monkeypatch.setenv("HRC_RATE_HZ", "50")
+    settings = load_settings(Demo, ["--config", str(config), "--rate-hz", "500"], "p", "d")
+    assert settings.rate_hz == 500 and settings.cell == "from-file" and settings.hold
+    settings = load_settings(Demo, ["--config", str(config)], "p", "d")
+    assert settings.rate_hz == 50
+
+
+def test_lists_from_commas_in_flags_and_variables(monkeypatch):
+    monkeypatch.setenv("HRC_LISTEN", "tcp/127.0.0.1:1, tcp/127.0.0.1:2")
+    settings = load_settings(Demo, ["--connect", "tcp/a:1,tcp/b:2"], "p", "d")
+    assert settings.connect == ["tcp/a:1", "tcp/b:2"]
+    assert settings.listen == ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--rate-hz", "-1"], "--rate-hz"),
+        (["--no-such-option"], "unrecognized"),
+        (["--mode", "router"], "invalid choice"),
+        (["--cell", "a/b"], "--cell"),
+    ],
+)
+def test_bad_options_exit_2_naming_the_option(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        load_settings(Demo, argv, "p", "d")
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bad_config_files_exit_2(tmp_path, capsys):
+    for text, message in (("rate_hz: [1", "not valid"), ("- 1\n- 2\n", "mapping"),
+                          ("bogus: 1\n", "--bogus")):  # fmt: skip
+        path = tmp_path / "bad.yaml"
+        path.write_text(text)
+        with pytest.raises(SystemExit) as exit_info:
+            load_settings(Demo, ["--config", str(path)], "p", "d")
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        load_settings(Demo, ["--config", str(tmp_path / "missing.yaml")], "p", "d")
+
+
+def test_instance_default_is_a_valid_unique_chunk():
+    a = ServiceSettings()
+    assert a.instance.rsplit("-", 1)[1].isdigit()
