@@ -31,6 +31,7 @@ from common.codec import CodecError, decode, encode
 from common.messages import Message, ServiceStatus
 from common.session import SessionStopped, open_session
 from common.settings import ServiceSettings, config_digest
+from common.signals import ignore_signals_while_exiting
 
 log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Message)
@@ -192,6 +193,7 @@ class ServiceRuntime:
         self.cell = settings.cell
         self.counters = Counters()
         self.stop_event = threading.Event()
+        self._signalled = False
         self._throttled = ThrottledLog(logging.getLogger(f"services.{service}"))
         self._started = time.monotonic()
         self._processing_s: deque[float] = deque(maxlen=2048)
@@ -349,6 +351,11 @@ class ServiceRuntime:
         """SIGTERM/SIGINT set the stop event (main thread only)."""
 
         def stop(signum: int, _frame: object) -> None:
+            # A second signal can run this handler again inside the first one; Event.set takes
+            # a lock, so only the first may get that far (or the two deadlock).
+            if self._signalled:
+                return
+            self._signalled = True
             log.info("%s: %s received, stopping", self.service, signal.Signals(signum).name)
             self.stop_event.set()
 
@@ -408,6 +415,7 @@ def run_service(service: str, settings: S, build: Callable[[ServiceRuntime, S], 
             build(runtime, settings).run()
     except SessionStopped:
         log.info("%s stopped before it could connect", service)
+    ignore_signals_while_exiting()
     return 0
 
 

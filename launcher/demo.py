@@ -93,7 +93,8 @@ def wait_alive(
         for reply in session.liveliness().get(keys.alive_all(), timeout=1.0):
             if reply.ok is not None:
                 _, service, _ = keys.parse_alive(str(reply.ok.key_expr))
-                alive.add(service)
+                if service in services:
+                    alive.add(service)
         time.sleep(0.2)
     return alive
 

@@ -142,7 +142,11 @@ class Supervisor:
             try:
                 process.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                log.error("%s did not stop within %.0f s: killing it", name, timeout_s)
+                log.error("%s did not stop within %.0f s: killing it (stacks in %s.log)",
+                          name, timeout_s, name)  # fmt: skip
+                process.send_signal(signal.SIGUSR1)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    process.wait(1.0)
                 process.kill()
                 process.wait()
             with contextlib.suppress(Exception):

@@ -7,12 +7,16 @@ timeout the robot stops, and stays stopped: no safety input, no motion.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from common.signals import exit_cleanly_on_signals
 
-from common.runtime import run_service
-from common.settings import load_settings
-from services.robot_bridge.service import SERVICE, RobotBridge
-from services.robot_bridge.settings import RobotBridgeSettings
+exit_cleanly_on_signals()
+
+from collections.abc import Sequence  # noqa: E402
+
+from common.runtime import run_service  # noqa: E402
+from common.settings import load_settings  # noqa: E402
+from services.robot_bridge.service import SERVICE, RobotBridge  # noqa: E402
+from services.robot_bridge.settings import RobotBridgeSettings  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,40 +8,26 @@ Started without (the bare contract command) it runs open for development and war
 
 from __future__ import annotations
 
-import json
-import logging
-import signal
-import threading
-from collections.abc import Sequence
-from pathlib import Path
+from common.signals import exit_cleanly_on_signals, ignore_signals_while_exiting
 
-import zenoh
-from pydantic import Field
+exit_cleanly_on_signals()
 
-from common import keys
-from common.runtime import configure_logging
-from common.settings import EndpointList, ServiceSettings, exit_with_error, load_settings
-from services.router.access import CredentialsError, router_config
+import json  # noqa: E402
+import logging  # noqa: E402
+import signal  # noqa: E402
+import threading  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+
+import zenoh  # noqa: E402
+
+from common import keys  # noqa: E402
+from common.runtime import configure_logging  # noqa: E402
+from common.settings import exit_with_error, load_settings  # noqa: E402
+from services.router.access import CredentialsError, router_config  # noqa: E402
+from services.router.settings import RouterSettings  # noqa: E402
 
 log = logging.getLogger("services.router")
 PROG = "python -m services.router"
-
-
-class RouterSettings(ServiceSettings):
-    listen: EndpointList = Field(
-        default_factory=lambda: ["tcp/127.0.0.1:7447"],
-        description="Endpoints the router listens on, comma-separated.",
-    )
-    auth_dictionary: Path | None = Field(
-        None,
-        description="user:password file; when given, authentication and access control are on.",
-    )
-    safety_identities: EndpointList = Field(
-        default_factory=lambda: ["safety_fis"],
-        description="Identities allowed to put on hrc/*/safety/override, comma-separated.",
-    )
-    tls_certificate: Path | None = Field(None, description="TLS certificate of the router.")
-    tls_private_key: Path | None = Field(None, description="TLS private key of the router.")
 
 
 def build_config(settings: RouterSettings) -> dict:
@@ -72,7 +58,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     stop = threading.Event()
 
+    signalled = []
+
     def on_signal(signum: int, _frame: object) -> None:
+        # Re-entered by a second signal, Event.set would deadlock on its own lock.
+        if signalled:
+            return
+        signalled.append(signum)
         log.info("%s received, stopping", signal.Signals(signum).name)
         stop.set()
 
@@ -91,6 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stop.wait()
         token.undeclare()
     log.info("router stopped")
+    ignore_signals_while_exiting()
     return 0
 
 

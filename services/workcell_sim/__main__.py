@@ -9,13 +9,17 @@ for --seed).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from common.signals import exit_cleanly_on_signals
 
-from common.runtime import run_service
-from common.settings import exit_with_error, load_settings
-from services.workcell_sim.motion import MotionSourceError, motion_source
-from services.workcell_sim.service import SERVICE, WorkcellSim
-from services.workcell_sim.settings import WorkcellSimSettings
+exit_cleanly_on_signals()
+
+from collections.abc import Sequence  # noqa: E402
+
+from common.runtime import run_service  # noqa: E402
+from common.settings import exit_with_error, load_settings  # noqa: E402
+from services.workcell_sim.motion import MotionSourceError, motion_source  # noqa: E402
+from services.workcell_sim.service import SERVICE, WorkcellSim  # noqa: E402
+from services.workcell_sim.settings import WorkcellSimSettings  # noqa: E402
 
 PROG = "python -m services.workcell_sim"
 

@@ -3,7 +3,7 @@ from pydantic import Field
 
 from common.settings import ServiceSettings, build_parser, load_settings
 from services.robot_bridge.settings import RobotBridgeSettings
-from services.router.__main__ import RouterSettings
+from services.router.settings import RouterSettings
 from services.workcell_sim.settings import WorkcellSimSettings
 
 ALL = (ServiceSettings, RobotBridgeSettings, WorkcellSimSettings, RouterSettings)
