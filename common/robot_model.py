@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.geometry import rotation_from_rpy
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
@@ -61,16 +63,7 @@ def _skew(v: FloatArray) -> FloatArray:
 def rpy_to_matrix(rpy: ArrayLike) -> FloatArray:
     """Rotation matrix of URDF fixed-axis roll, pitch, yaw."""
     roll, pitch, yaw = np.asarray(rpy, dtype=np.float64)
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    return rotation_from_rpy(float(roll), float(pitch), float(yaw))
 
 
 def matrix_to_rpy(rotation: ArrayLike) -> FloatArray:

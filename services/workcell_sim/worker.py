@@ -38,6 +38,7 @@ from services.workcell_sim.body import (
     Capsules,
     body_capsules,
 )
+from services.workcell_sim.scene import default_layout
 
 logger = logging.getLogger(__name__)
 
@@ -46,25 +47,24 @@ Hand = Literal["left", "right"]
 HANDS: tuple[Hand, Hand] = ("left", "right")
 _PREFIX = {"left": "l", "right": "r"}
 
-# --- Cell layout -------------------------------------------------------------------------
+# --- Cell layout (from scene.py's CellLayout, the one definition of the cell) -------------
+_LAYOUT = default_layout()
 TABLE_Z = 0.0
-FLOOR_Z = -0.80
-ROW_X = (0.45, 0.70)  # row 0 is the far row (nearer the robot)
-COL_Y = (-0.30, 0.0, 0.30)  # col 0 is on the worker's left
-# Half depth (x) and half width (y) of a box footprint: 0.16 m x 0.20 m boxes, as scene.py's
-# CellLayout draws them (keep the two in step).
-BOX_HALF_SIZE = (0.08, 0.10)
-BOX_TOP_Z = 0.08
-REGION_HEADROOM = 0.25
+FLOOR_Z = _LAYOUT.floor_z
+ROW_X = tuple(sorted({x for x, _ in _LAYOUT.box_centres_xy}))  # row 0 nearer the robot
+COL_Y = tuple(sorted({y for _, y in _LAYOUT.box_centres_xy}))  # col 0 on the worker's left
+BOX_HALF_SIZE = (_LAYOUT.box_size[0] / 2, _LAYOUT.box_size[1] / 2)
+BOX_TOP_Z = _LAYOUT.box_size[2]
+REGION_HEADROOM = _LAYOUT.region_height_above_rim
 REGION_TOP_Z = BOX_TOP_Z + REGION_HEADROOM
-REGION_CENTRES: Vec = np.array([[x, y] for x in ROW_X for y in COL_Y])  # index row*3 + col
+REGION_CENTRES: Vec = np.array(_LAYOUT.box_centres_xy, dtype=np.float64)  # row*3 + col
 N_REGIONS = len(REGION_CENTRES)
-SHARED_AREA_X = (ROW_X[0] - BOX_HALF_SIZE[0], ROW_X[1] + BOX_HALF_SIZE[0])
+SHARED_AREA_X = (ROW_X[0] - BOX_HALF_SIZE[0], ROW_X[-1] + BOX_HALF_SIZE[0])
 SHARED_AREA_Y = (COL_Y[0] - BOX_HALF_SIZE[1], COL_Y[-1] + BOX_HALF_SIZE[1])
 
-STATION_XY = (1.15, 0.0)
+STATION_XY = _LAYOUT.worker_station_xy
 ENTRY_X = 2.5  # where a walking worker appears or disappears, outside the cell
-TABLE_EDGE_X = 0.95  # the worker's edge of the table
+TABLE_EDGE_X = _LAYOUT.table_max_xy[0]  # the worker's edge of the table
 REST_HAND_X = 0.91  # palm centres of resting hands, just inside the table edge
 
 # --- Motion parameters -------------------------------------------------------------------
@@ -101,12 +101,7 @@ NO_REACH = ReachTruth(-1, None, None, None)
 # --- Geometry helpers --------------------------------------------------------------------
 def regions_of(points: ArrayLike) -> NDArray[np.int64]:
     """Region index of each point (N, 3), -1 outside every box region."""
-    p = np.atleast_2d(np.asarray(points, dtype=float))
-    inside_z = (p[:, 2] >= TABLE_Z - 0.05) & (p[:, 2] <= REGION_TOP_Z)
-    dx = np.abs(p[:, None, 0] - REGION_CENTRES[None, :, 0]) <= BOX_HALF_SIZE[0]
-    dy = np.abs(p[:, None, 1] - REGION_CENTRES[None, :, 1]) <= BOX_HALF_SIZE[1]
-    inside = dx & dy & inside_z[:, None]
-    return np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
+    return _LAYOUT.regions_of_points(points)
 
 
 def region_of(point: ArrayLike) -> int:
