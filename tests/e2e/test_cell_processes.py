@@ -70,13 +70,16 @@ def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     # ...and killing it stops the robot: the watchdog within its timeout, then braking.
     cell.stop("override_source", signal.SIGKILL)
     killed_ns = time.time_ns()
-    wait_for(lambda: counter.states[-1].k_watchdog == 0.0, 2, "watchdog")
-    first_zero = next(s for s in counter.states if s.stamp_ns >= killed_ns and s.k_watchdog == 0)
-    # The last override was stamped at most one publishing period (20 ms) before the kill.
-    assert first_zero.stamp_ns - killed_ns <= 100e6, "watchdog took longer than its timeout"
-    wait_for(lambda: counter.states[-1].applied_k == 0.0, 2, "robot stopped")
-    stopped = next(s for s in counter.states if s.stamp_ns >= killed_ns and s.applied_k == 0)
-    assert stopped.stamp_ns - killed_ns <= (0.1 + 0.3 + 0.05) * 1e9
+    wait_for(lambda: counter.states[-1].applied_k == 0.0, 3, "robot stopped")
+    after = [s for s in counter.states if s.stamp_ns >= killed_ns]
+    first_zero = next(s for s in after if s.k_watchdog == 0.0)
+    # The watchdog trips one control period (8 ms) after the last override aged 100 ms.
+    assert first_zero.override_age_s <= 0.1 + 0.008 + 0.002, first_zero.override_age_s
+    # The source published every 20 ms: the last override was at most that old at the kill.
+    assert first_zero.stamp_ns - killed_ns <= (0.1 + 0.02 + 0.008 + 0.02) * 1e9
+    stopped = next(s for s in after if s.applied_k == 0.0)
+    # Braking from full speed takes T_S (0.3 s) of the bridge's control periods.
+    assert stopped.stamp_ns - first_zero.stamp_ns <= (0.3 + 2 * 0.008) * 1e9 + 50e6
     assert max(abs(counter.states[-1].q_dot)) == 0.0
 
     observer.close()

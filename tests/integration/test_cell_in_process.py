@@ -29,6 +29,7 @@ class Probe:
     def __init__(self, session) -> None:
         self.count: dict[str, int] = defaultdict(int)
         self.latest: dict[str, object] = {}
+        self.states: list[RobotState] = []
         self._subs = [
             session.declare_subscriber(keys.all_depth(CELL), self._on(DepthFrame)),
             session.declare_subscriber(keys.all_thermal(CELL), self._on(ThermalFrame)),
@@ -42,6 +43,8 @@ class Probe:
             name = str(sample.key_expr)
             self.count[name] += 1
             self.latest[name] = message
+            if isinstance(message, RobotState):
+                self.states.append(message)
 
         return callback
 
@@ -99,5 +102,8 @@ def test_robot_moves_with_overrides_and_stops_when_the_source_dies(cell):
     source.stop()
     killed_ns = time.time_ns()
     wait_for(lambda: probe.latest[state_key].k_watchdog == 0.0, 2, "watchdog")
-    assert probe.latest[state_key].stamp_ns - killed_ns < 0.1e9 + 0.05e9
+    tripped = next(s for s in probe.states if s.stamp_ns >= killed_ns and s.k_watchdog == 0.0)
+    # Tripped one control period after the last override aged past the 100 ms timeout.
+    assert tripped.override_age_s <= 0.1 + 0.008 + 0.008
+    assert tripped.stamp_ns - killed_ns < (0.1 + 0.02 + 0.05) * 1e9
     wait_for(lambda: probe.latest[state_key].applied_k == 0.0, 2, "stopped")
