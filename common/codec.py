@@ -14,6 +14,7 @@ error, `CodecError`, for every kind of bad input.
 from __future__ import annotations
 
 import json
+import math
 import struct
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -182,7 +183,7 @@ def _read_arrays(
         shape = _shape(descriptor.get("s"), name)
         if descriptor.get("d") != spec.numpy_dtype.str:
             raise CodecError(f"{name}: dtype {descriptor.get('d')!r}, expected {spec.dtype}")
-        count = int(np.prod(shape, dtype=np.int64))
+        count = math.prod(shape)  # Python ints: a forged shape must not overflow
         nbytes = count * spec.numpy_dtype.itemsize
         if offset + nbytes > len(data):
             raise CodecError(f"{name}: {nbytes} bytes announced, sample too short")

@@ -130,3 +130,29 @@ def camera_of(key: str) -> str:
     if len(parts) != 5 or parts[0] != ROOT or parts[2] != "sensors":
         raise InvalidKeyChunk(f"{key!r} is not a sensors key")
     return parts[3]
+
+
+# -- selectors over every cell, for the router's access control --------------------------------
+
+# The streams each service publishes, as key expressions over every cell.
+OUTPUTS: dict[str, tuple[str, ...]] = {
+    "workcell_sim": (f"{ROOT}/*/sensors/**", f"{ROOT}/*/sim/**"),
+    "robot_bridge": (f"{ROOT}/*/robot/**",),
+    "sensor_fusion": (f"{ROOT}/*/perception/**",),
+    "predictor": (f"{ROOT}/*/prediction/**",),
+}
+# Every key of the bus: '@alive' is verbatim, so 'hrc/**' alone does not cover it.
+EVERYTHING: tuple[str, ...] = (f"{ROOT}/**", f"{ROOT}/*/@alive/**")
+
+
+def any_cell_alive(service: str) -> str:
+    return f"{ROOT}/*/@alive/{_chunk('service', service)}/*"
+
+
+def any_cell_status(service: str) -> str:
+    return f"{ROOT}/*/{_chunk('service', service)}/*/status"
+
+
+def alive_on_host(cell: str, service: str, host_prefix: str) -> str:
+    """Liveliness tokens of the instances of `service` named `{host_prefix}-...`."""
+    return alive_of_service(cell, service)[:-1] + f"{_chunk('host', host_prefix)}-$*"

@@ -107,6 +107,9 @@ class RobotState(Message):
     task_time_s: NonNegative
     cycle: Annotated[int, Field(ge=0)]
     clock: Literal["realtime", "lockstep"]
+    # The braking model in force (stop from full speed in stop_time_s), for S(t)'s T_S.
+    stop_time_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    watchdog_timeout_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -199,6 +202,9 @@ class SpeedOverride(Message):
     z_r: NonNegative
     mode: Literal["fis", "constant", "fail_safe"]
     reason: str = ""
+    # The publishing instance: the bridge keeps one watchdog per source and applies the
+    # minimum k of the fresh ones, so replicas of the safety FIS can run side by side.
+    source: Name = "safety_fis"
 
 
 class SimTruth(Message):

@@ -208,10 +208,9 @@ class ServiceRuntime:
         self._token = self.session.liveliness().declare_token(
             keys.alive(self.cell, service, settings.instance)
         )
+        self._status_key = keys.status(self.cell, service, settings.instance)
         self._declared.append(
-            self.session.declare_queryable(
-                keys.status(self.cell, service, settings.instance), self._guard(self._on_status)
-            )
+            self.session.declare_queryable(self._status_key, self._guard(self._on_status))
         )
         log.info("%s/%s up on cell %s", service, settings.instance, self.cell)
 
@@ -343,7 +342,9 @@ class ServiceRuntime:
         )
 
     def _on_status(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, encode(self.status()))
+        # Reply on this instance's own key, not the query's (maybe wildcard) one: each
+        # instance's reply is then distinct, and the router's access control can allow it.
+        query.reply(self._status_key, encode(self.status()))
 
     # -- lifecycle ----------------------------------------------------------------------------
 

@@ -56,6 +56,8 @@ def all_samples() -> list[m.Message]:
             task_time_s=3.2,
             cycle=2,
             clock="realtime",
+            stop_time_s=0.3,
+            watchdog_timeout_s=0.1,
         ),
         m.HumanClusters(
             **HEADER,

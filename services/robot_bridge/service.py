@@ -19,14 +19,16 @@ from common import keys
 from common.geometry import make_transform, rotation_from_rpy
 from common.messages import RobotState, SimClock, SpeedOverride
 from common.robot_model import RobotModel, sia5d
-from common.runtime import ServiceRuntime
+from common.runtime import ServiceRuntime, ThrottledLog
+from services.robot_bridge.arbiter import OverrideArbiter
 from services.robot_bridge.controller import ControllerAdapter, SimulatedController
 from services.robot_bridge.settings import RobotBridgeSettings
-from services.robot_bridge.speed_governor import OverrideGate, SpeedGovernor, Watchdog
+from services.robot_bridge.speed_governor import SpeedGovernor
 from services.robot_bridge.trajectory import default_sia5d_task
 
 log = logging.getLogger(__name__)
 SERVICE = "robot_bridge"
+MAX_STEPS_PER_TICK = 1250  # 10 s of control periods at 125 Hz: more is not a real tick
 
 
 def robot_model(settings: RobotBridgeSettings) -> RobotModel:
@@ -52,15 +54,16 @@ class RobotBridge:
             self._model, default_sia5d_task(self._model)
         )
         self._dt = 1.0 / settings.rate_hz
-        self._watchdog = Watchdog(settings.watchdog_timeout_s)
+        self._arbiter = OverrideArbiter(
+            settings.watchdog_timeout_s, int(settings.override_max_age_s * 1e9)
+        )
         self._governor = SpeedGovernor(settings.stop_time_s, settings.rise_rate_per_s)
-        self._gate = OverrideGate(max_age_ns=int(settings.override_max_age_s * 1e9))
         self._k_override = 0.0
         self._override: SpeedOverride | None = None
-        self._override_received_ns: int | None = None
         self._rejected = 0
         self._pending: list[SpeedOverride] = []
         self._newest_override_stamp = -1
+        self._throttled = ThrottledLog(log)
         self._latencies_ms: list[float] = []
         self._now_ns = 0 if settings.clock == "lockstep" else time.time_ns()
         self._was_moving = False
@@ -73,26 +76,36 @@ class RobotBridge:
             if settings.clock == "lockstep"
             else None
         )
-        self._last_state = self._state(self._now_ns, 0.0, 0.0)
+        self._now_s = self._now_ns / 1e9 if settings.clock == "lockstep" else time.monotonic()
+        self._last_state = self._state(self._now_ns, self._now_s, 0.0, 0.0)
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
     # -- the control step ---------------------------------------------------------------------
 
-    def control_step(self, now_ns: int, publish: bool = True) -> RobotState:
-        """One control period ending at `now_ns`: gate, watchdog, governor, controller."""
-        with self._runtime.processing():
-            self._now_ns = now_ns
-            self._take_overrides(now_ns)
-            now_s = now_ns / 1e9
-            k_watchdog = self._watchdog.k_watchdog(now_s)
-            applied = self._governor.step(self._k_override, k_watchdog, self._dt)
-            self._controller.write_speed_override(applied)
-            self._controller.step(self._dt)
-            state = self._state(now_ns, k_watchdog, applied)
-            self._last_state = state
-            if publish:
-                self._state_pub.put(state)
+    def control_step(
+        self, now_ns: int, publish: bool = True, now_s: float | None = None
+    ) -> RobotState:
+        """One control period ending at `now_ns` (stamp clock; `now_s` monotonic, default
+        the same instant): gate and watchdogs, governor, controller register."""
+        now_s = now_ns / 1e9 if now_s is None else now_s
+        try:
+            with self._runtime.processing():
+                self._now_ns, self._now_s = now_ns, now_s
+                self._take_overrides(now_ns, now_s)
+                k_watchdog = self._arbiter.k_watchdog(now_s)
+                self._k_override = self._arbiter.k_override(now_s)
+                applied = self._governor.step(self._k_override, k_watchdog, self._dt)
+                self._controller.write_speed_override(applied)
+                self._controller.step(self._dt)
+                state = self._state(now_ns, now_s, k_watchdog, applied)
+        except Exception:
+            # Whatever failed, the register must not keep a speed the bridge no longer backs.
+            self._controller.write_speed_override(0.0)
+            raise
+        self._last_state = state
+        if publish:
+            self._state_pub.put(state)
         self._log_transitions(applied)
         return state
 
@@ -105,32 +118,32 @@ class RobotBridge:
                 self._pending.append(override)
                 self._newest_override_stamp = max(self._newest_override_stamp, override.stamp_ns)
 
-    def _take_overrides(self, now_ns: int) -> None:
+    def _take_overrides(self, now_ns: int, now_s: float) -> None:
         arrived = self._overrides.drain()
         for override in arrived:
             self._newest_override_stamp = max(self._newest_override_stamp, override.stamp_ns)
         pending, self._pending = [*self._pending, *arrived], []
         for override in pending:
-            ok, reason = self._gate.accept(
-                override.seq, override.stamp_ns, override.k, now_ns, source="safety_fis"
-            )
-            if not ok:
+            verdict = self._arbiter.offer(
+                override.source, override.seq, override.stamp_ns, override.k,
+                override.source_stamp_ns, now_ns, now_s,
+            )  # fmt: skip
+            if not verdict.accepted:
                 self._rejected += 1
                 self._runtime.counters.add("overrides_rejected")
-                log.warning("rejected override seq %d: %s", override.seq, reason)
+                lowered = " (it lowered k all the same)" if verdict.lowered else ""
+                self._throttled.warning(
+                    "rejected", "rejected override %d of %s: %s%s", override.seq,
+                    override.source, verdict.reason, lowered,
+                )  # fmt: skip
                 continue
-            self._k_override = override.k
             self._override = override
-            self._override_received_ns = now_ns
-            self._watchdog.feed(now_ns / 1e9)
             self._latencies_ms.append((now_ns - override.source_stamp_ns) / 1e6)
             del self._latencies_ms[:-2048]
 
-    def _state(self, now_ns: int, k_watchdog: float, applied: float) -> RobotState:
+    def _state(self, now_ns: int, now_s: float, k_watchdog: float, applied: float) -> RobotState:
         q, q_dot = self._controller.read_joint_state()
         centres, radii, link_index = self._model.link_spheres(q)
-        override = self._override
-        age = None if override is None else max(0.0, (now_ns - self._override_received_ns) / 1e9)
         return RobotState(
             cell=self._settings.cell,
             seq=self._state_pub.next_seq(),
@@ -146,12 +159,14 @@ class RobotBridge:
             k_override=self._k_override,
             k_watchdog=k_watchdog,
             mode=self._governor.mode.value,
-            override_age_s=age,
-            override_source_stamp_ns=None if override is None else override.source_stamp_ns,
+            override_age_s=self._arbiter.age_s(now_s),
+            override_source_stamp_ns=self._arbiter.source_stamp_ns(now_s),
             overrides_rejected=self._rejected,
             task_time_s=float(getattr(self._controller, "tau", 0.0)),
             cycle=self._controller.cycle_count,
             clock=self._settings.clock,
+            stop_time_s=self._settings.stop_time_s,
+            watchdog_timeout_s=self._settings.watchdog_timeout_s,
         )
 
     def _log_transitions(self, applied: float) -> None:
@@ -166,7 +181,7 @@ class RobotBridge:
     def _stop_cause(self) -> str:
         if self._override is None:
             return "no override received yet (is the safety FIS running?)"
-        if self._watchdog.expired(self._now_ns / 1e9):
+        if self._arbiter.k_watchdog(self._now_s) == 0.0:
             return f"watchdog: no valid override for {self._settings.watchdog_timeout_s} s"
         return f"override k = {self._k_override:.2f} ({self._override.reason or 'no reason'})"
 
@@ -194,11 +209,19 @@ class RobotBridge:
     # -- lifecycle ----------------------------------------------------------------------------
 
     def run(self) -> None:
-        """Run until the runtime's stop event: own timer, or the simulator's clock."""
-        if self._clock is None:
-            self._runtime.spin(self._dt, lambda: self.control_step(time.time_ns()))
-        else:
-            self._run_lockstep()
+        """Run until the runtime's stop event: own timer, or the simulator's clock.
+
+        However it ends, the speed-override register is left at 0.
+        """
+        try:
+            if self._clock is None:
+                self._runtime.spin(
+                    self._dt, lambda: self.control_step(time.time_ns(), now_s=time.monotonic())
+                )
+            else:
+                self._run_lockstep()
+        finally:
+            self._controller.write_speed_override(0.0)
 
     def _run_lockstep(self) -> None:
         dt_ns = round(self._dt * 1e9)
@@ -209,11 +232,20 @@ class RobotBridge:
             tick = self._clock.take()
             if tick is None:
                 continue
+            steps = (tick.sim_time_ns - self._now_ns) // dt_ns
+            if steps > MAX_STEPS_PER_TICK:
+                self._runtime.counters.add("ticks_rejected")
+                self._throttled.warning(
+                    "tick", "ignored a sim/clock tick %.1f s ahead (at most %.1f s per tick)",
+                    (tick.sim_time_ns - self._now_ns) / 1e9, MAX_STEPS_PER_TICK * self._dt,
+                )  # fmt: skip
+                continue
             if tick.override_stamp_ns is not None:
                 self._await_override(tick.override_stamp_ns)
             # One answer per tick: the state at the tick, after every control period to it.
-            steps = max(0, (tick.sim_time_ns - self._now_ns) // dt_ns)
-            for i in range(steps):
+            for i in range(max(0, steps)):
+                if stop.is_set():
+                    return
                 self.control_step(self._now_ns + dt_ns, publish=i == steps - 1)
-            if steps == 0:
+            if steps <= 0:
                 self._state_pub.put(self._last_state)

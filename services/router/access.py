@@ -1,10 +1,11 @@
-"""Router configuration: authentication and the access control that guards the override.
+"""Router configuration: authentication and the access control that guards the bus.
 
 Pure functions from the router's settings to a zenoh configuration (a dict). The rule that
-matters (DESIGN.md invariant 4): only the safety identities may put on
-`hrc/*/safety/override`; every identity may read it and use the rest of the `hrc` bus.
-Access control denies by default, so an identity the dictionary gains later gets no
-override permission by accident, and a key expression nobody listed is refused.
+matters most (DESIGN.md invariant 4): only the safety identities may put on
+`hrc/*/safety/override`. Beyond it, each identity may publish only its own service's
+streams, so no process can forge the safety FIS's inputs (frames, robot state, clusters)
+either. Access control denies by default, so an identity the dictionary gains later gets
+nothing by accident, and a key expression nobody listed is refused.
 """
 
 from __future__ import annotations
@@ -15,27 +16,9 @@ from typing import Any
 
 from common import keys
 
-# Everything but the override, written as the key expressions the ACL allows.
-BUS_KEY_EXPRS = (
-    f"{keys.ROOT}/*/sensors/**",
-    f"{keys.ROOT}/*/robot/**",
-    f"{keys.ROOT}/*/perception/**",
-    f"{keys.ROOT}/*/prediction/**",
-    f"{keys.ROOT}/*/sim/**",
-    f"{keys.ROOT}/*/@alive/**",
-    f"{keys.ROOT}/*/*/*/status",
-)
-_ALL_MESSAGES = [
-    "put",
-    "delete",
-    "declare_subscriber",
-    "query",
-    "reply",
-    "declare_queryable",
-    "liveliness_token",
-    "declare_liveliness_subscriber",
-    "liveliness_query",
-]
+_READ = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+# What the router forwards to others: samples, replies and the declarations behind them.
+_DELIVER = ["put", "delete", "reply", "liveliness_token", "declare_queryable"]
 
 
 class CredentialsError(ValueError):
@@ -62,57 +45,72 @@ def read_identities(dictionary_file: Path) -> list[str]:
 
 
 def access_control(identities: Iterable[str], safety_identities: Iterable[str]) -> dict[str, Any]:
+    """Deny by default; everyone reads; each identity writes only its own streams.
+
+    An identity named like a service (`workcell_sim`, `robot_bridge`, ...) may put on that
+    service's outputs (`keys.OUTPUTS`), hold its liveliness token and answer its status; the
+    safety identities alone may put on the override. Any other identity (an observer, a
+    dashboard) only reads.
+    """
     everyone = sorted(set(identities))
     safety = sorted(set(safety_identities) & set(everyone))
     if not safety:
         raise CredentialsError("no safety identity in the credentials: nobody could move the robot")
-    override = keys.any_cell_override()
+    rules = [
+        _rule("read", _READ, ["ingress", "egress"], keys.EVERYTHING),
+        _rule("deliver", _DELIVER, ["egress"], keys.EVERYTHING),
+        _rule("command_the_robot", ["put"], ["ingress"], [keys.any_cell_override()]),
+    ]
+    subjects = [{"id": "everyone", "usernames": everyone}, {"id": "safety", "usernames": safety}]
+    policies = [
+        {"id": "everyone_reads", "rules": ["read", "deliver"], "subjects": ["everyone"]},
+        {"id": "only_safety_commands", "rules": ["command_the_robot"], "subjects": ["safety"]},
+    ]
+    for identity in everyone:
+        own = _own_rules(identity, identity in safety)
+        if not own:
+            continue  # a read-only identity (observer, dashboard)
+        rules += own
+        subjects.append({"id": f"id_{identity}", "usernames": [identity]})
+        policies.append(
+            {"id": f"{identity}_writes", "rules": [r["id"] for r in own],
+             "subjects": [f"id_{identity}"]}
+        )  # fmt: skip
     return {
         "enabled": True,
         "default_permission": "deny",
-        "rules": [
-            {
-                "id": "bus",
-                "messages": _ALL_MESSAGES,
-                "flows": ["ingress", "egress"],
-                "permission": "allow",
-                "key_exprs": list(BUS_KEY_EXPRS),
-            },
-            {
-                "id": "override_subscribe",
-                "messages": ["declare_subscriber"],
-                "flows": ["ingress", "egress"],
-                "permission": "allow",
-                "key_exprs": [override],
-            },
-            {
-                # Anyone may watch the override: the egress put is its delivery to them.
-                "id": "override_deliver",
-                "messages": ["put"],
-                "flows": ["egress"],
-                "permission": "allow",
-                "key_exprs": [override],
-            },
-            {
-                "id": "override_write",
-                "messages": ["put"],
-                "flows": ["ingress"],
-                "permission": "allow",
-                "key_exprs": [override],
-            },
-        ],
-        "subjects": [
-            {"id": "services", "usernames": everyone},
-            {"id": "safety", "usernames": safety},
-        ],
-        "policies": [
-            {
-                "id": "services_use_the_bus",
-                "rules": ["bus", "override_subscribe", "override_deliver"],
-                "subjects": ["services"],
-            },
-            {"id": "only_safety_commands", "rules": ["override_write"], "subjects": ["safety"]},
-        ],
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _own_rules(identity: str, is_safety: bool) -> list[dict[str, Any]]:
+    service = "safety_fis" if is_safety else identity
+    if service not in keys.SERVICES:
+        return []
+    rules = [
+        _rule(f"{identity}_alive", ["liveliness_token"], ["ingress"],
+              [keys.any_cell_alive(service)]),
+        _rule(f"{identity}_status", ["declare_queryable", "reply"], ["ingress"],
+              [keys.any_cell_status(service)]),
+    ]  # fmt: skip
+    outputs = keys.OUTPUTS.get(service, ())
+    if outputs:
+        rules.append(
+            _rule(f"{identity}_outputs", ["put", "declare_queryable", "reply"], ["ingress"],
+                  outputs)
+        )  # fmt: skip
+    return rules
+
+
+def _rule(rule_id: str, messages: list[str], flows: list[str], key_exprs) -> dict[str, Any]:
+    return {
+        "id": rule_id,
+        "messages": list(messages),
+        "flows": list(flows),
+        "permission": "allow",
+        "key_exprs": list(key_exprs),
     }
 
 

@@ -27,7 +27,7 @@ from common.messages import (
     ThermalFrame,
 )
 from common.robot_model import sia5d
-from common.runtime import ServiceRuntime
+from common.runtime import ServiceRuntime, ThrottledLog
 from services.workcell_sim.cameras import CameraSpec
 from services.workcell_sim.motion import motion_source
 from services.workcell_sim.settings import WorkcellSimSettings
@@ -66,6 +66,8 @@ class WorkcellSim:
         self._motion = motion
         self._world = Workcell(self._motion, seed=settings.seed, decoys=settings.decoys)
         self._robot_model = sia5d()
+        self._good_state: RobotState | None = None
+        self._throttled = ThrottledLog(log)
         self._period_ns = round(1e9 / settings.frame_rate_hz)
         self._step = 0
         self._start_ns = time.time_ns()
@@ -107,7 +109,10 @@ class WorkcellSim:
         return infos
 
     def _answer_info(self, query: zenoh.Query) -> None:
-        camera = keys.camera_of(str(query.key_expr))
+        try:
+            camera = keys.camera_of(str(query.key_expr))
+        except keys.InvalidKeyChunk:
+            camera = None  # a wider selector, e.g. hrc/cell/**: answer for every camera
         if camera in self._infos:
             query.reply(keys.camera_info(self._settings.cell, camera), encode(self._infos[camera]))
         else:
@@ -127,6 +132,14 @@ class WorkcellSim:
 
     def _robot_geometry(self) -> RobotGeometry | None:
         state = self._robot.peek()
+        if state is not None and state.q.shape != (self._robot_model.n_joints,):
+            self._runtime.counters.add("robot_states_ignored")
+            self._throttled.warning(
+                "q", "ignored a robot state with %d joints (the model has %d)",
+                state.q.shape[0], self._robot_model.n_joints,
+            )  # fmt: skip
+            state = self._good_state
+        self._good_state = state
         if state is None:
             return None
         # Motors sit at the joint origins; place the model where the bridge's robot stands.

@@ -75,6 +75,18 @@ def test_only_the_safety_identity_reaches_the_robot(secure_cell):
     assert after and all(s.k_override == 0.0 and s.applied_k == 0.0 for s in after)
     assert all(s.overrides_rejected == 0 for s in after), "intruder overrides reached the bridge"
 
+    # Nor can another identity forge the robot's state, the FIS's input.
+    forged = []
+    observer.declare_subscriber(keys.robot_state(cell.cell), lambda s: forged.append(
+        decode(RobotState, s.payload.to_bytes()).seq == 999_999))  # fmt: skip
+    publisher = intruder.declare_publisher(keys.robot_state(cell.cell))
+    genuine = probe.latest()
+    for _ in range(10):
+        publisher.put(encode(genuine.model_copy(update={"seq": 999_999})))
+    now = time.time_ns()
+    wait_for(lambda: len(probe.since(now)) > 10, 5, "states after the forgery")
+    assert not any(forged), "a forged robot state went through the router"
+
     # The safety identity with a wrong password cannot even open a session.
     with pytest.raises(zenoh.ZError):
         cell.session("safety_fis", password="not-the-password")

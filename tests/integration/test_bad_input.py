@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import threading
 
+import numpy as np
+
 from common import keys
 from common.codec import encode
 from common.messages import RobotState
@@ -42,6 +44,15 @@ def test_garbage_on_every_input_is_counted_and_survived(isolated_session):
             for sample in all_samples()[:3]:
                 session.put(key, encode(sample))
         session.put(keys.override(CELL), encode(override(1, 1.0).model_copy(update={"cell": "x"})))
+        # A schema-valid robot state of another robot (3 joints): the simulator ignores it.
+        three = states[-1].model_copy(update={"q": np.zeros(3), "q_dot": np.zeros(3)})
+
+        def ignored() -> bool:
+            # Re-sent at every poll: the bridge's own 125 Hz states overwrite it quickly.
+            session.put(keys.robot_state(CELL), encode(three))
+            return sim_runtime.counters.get("robot_states_ignored") >= 1
+
+        wait_for(ignored, 5, "the 3-joint state ignored")
         wait_for(lambda: rb_runtime.counters.get("decode_errors.override") >= len(GARBAGE) + 4,
                  5, "override decode errors counted")  # fmt: skip
         wait_for(lambda: sim_runtime.counters.get("decode_errors.robot_state") >= len(GARBAGE),

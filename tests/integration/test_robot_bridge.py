@@ -91,9 +91,9 @@ def test_rejects_stale_and_out_of_order_overrides(bridge):
     publisher = session.declare_publisher(keys.override(CELL))
     publisher.put(encode(override(1, 1.0, stamp_ns=time.time_ns() - 500_000_000)))
     wait_for(lambda: states and states[-1].overrides_rejected >= 1, what="stale rejected")
-    publisher.put(encode(override(10, 0.5)))
+    fresh = override(10, 0.5)
+    publisher.put(encode(fresh))
     wait_for(lambda: states[-1].k_override == 0.5, what="fresh accepted")
-    older = time.time_ns() - 20_000_000
-    publisher.put(encode(override(9, 1.0, stamp_ns=older)))
+    publisher.put(encode(override(9, 1.0, stamp_ns=fresh.stamp_ns - 1_000_000)))
     wait_for(lambda: states[-1].overrides_rejected >= 2, what="out of order rejected")
     assert states[-1].k_override == 0.5

@@ -177,3 +177,31 @@ def test_arbitrary_json_headers_raise_only_codec_errors(header):
     for model in m.ALL_MESSAGES:
         with pytest.raises(CodecError):
             decode(model, payload)
+
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=6),
+    lambda children: st.lists(children, max_size=3),
+    max_leaves=6,
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.data())
+def test_forged_values_inside_a_valid_header_raise_only_codec_errors(data):
+    """Shapes, dtypes and field values forged in an otherwise well-formed sample."""
+    message = data.draw(st.sampled_from(SAMPLES))
+    payload = encode(message)
+
+    def forge(header):
+        if header["a"] and data.draw(st.booleans()):
+            descriptor = data.draw(st.sampled_from(header["a"]))
+            descriptor["s"] = data.draw(st.lists(st.integers(-2, 2**40), max_size=4))
+            if data.draw(st.booleans()):
+                descriptor["d"] = data.draw(st.sampled_from(["<u2", "<f4", "<f8", "|b1", "x"]))
+        else:
+            field = data.draw(st.sampled_from(sorted(header["v"])))
+            header["v"][field] = data.draw(JSON_VALUES)
+
+    with contextlib.suppress(CodecError):
+        decode(type(message), _rewrite(payload, forge))

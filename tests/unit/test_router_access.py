@@ -8,25 +8,40 @@ from services.router.access import (
 )
 
 
-def _ingress_put_rules(acl: dict, key: str) -> set[str]:
-    return {
-        rule["id"]
-        for rule in acl["rules"]
-        if "put" in rule["messages"] and "ingress" in rule["flows"] and key in rule["key_exprs"]
+def _writers(acl: dict, key: str) -> set[str]:
+    """Identities allowed an ingress put on exactly this key expression."""
+    rules = {
+        r["id"]
+        for r in acl["rules"]
+        if "put" in r["messages"] and "ingress" in r["flows"] and key in r["key_exprs"]
     }
-
-
-def test_only_safety_subjects_may_put_the_override():
-    acl = access_control(["robot_bridge", "safety_fis", "workcell_sim"], ["safety_fis"])
-    assert acl["default_permission"] == "deny"
-    writers = _ingress_put_rules(acl, "hrc/*/safety/override")
+    subjects = {s["id"]: s["usernames"] for s in acl["subjects"]}
+    names = set()
     for policy in acl["policies"]:
-        if writers & set(policy["rules"]):
-            subjects = [s for s in acl["subjects"] if s["id"] in policy["subjects"]]
-            assert all(s["usernames"] == ["safety_fis"] for s in subjects)
-    # No bus rule reaches the override key by a wildcard.
-    bus = next(r for r in acl["rules"] if r["id"] == "bus")
-    assert not any("safety" in k or k.startswith("hrc/**") for k in bus["key_exprs"])
+        if rules & set(policy["rules"]):
+            for subject in policy["subjects"]:
+                names.update(subjects[subject])
+    return names
+
+
+IDENTITIES = ["launcher", "robot_bridge", "safety_fis", "workcell_sim", "sensor_fusion"]
+
+
+def test_each_stream_has_only_its_writer():
+    acl = access_control(IDENTITIES, ["safety_fis"])
+    assert acl["default_permission"] == "deny"
+    assert _writers(acl, "hrc/*/safety/override") == {"safety_fis"}
+    assert _writers(acl, "hrc/*/robot/**") == {"robot_bridge"}
+    assert _writers(acl, "hrc/*/sensors/**") == {"workcell_sim"}
+    assert _writers(acl, "hrc/*/sim/**") == {"workcell_sim"}
+    assert _writers(acl, "hrc/*/perception/**") == {"sensor_fusion"}
+    assert _writers(acl, "hrc/**") == set(), "nobody may put on the whole bus"
+
+
+def test_read_only_identities_write_nothing():
+    acl = access_control(IDENTITIES, ["safety_fis"])
+    assert not [p for p in acl["policies"] if p["id"] == "launcher_writes"]
+    assert _writers(acl, "hrc/*/robot/**") == {"robot_bridge"}
 
 
 def test_no_safety_identity_is_an_error():

@@ -1,0 +1,98 @@
+"""Which speed override is in force when one or more safety sources publish.
+
+Pure: times are passed in. Each source (a safety FIS instance) has its own gate (stale,
+future-dated, out-of-order and malformed overrides are rejected) and its own watchdog. The
+override in force is the minimum k of the sources that are fresh; when none is, k_watchdog is
+0 and the robot stops. Two rules keep errors on the safe side:
+
+- a source's watchdog is fed at the time its override was *made* (receipt time minus the
+  override's age), so an override that arrives already 90 ms old keeps the robot going only
+  10 ms more, not a full timeout;
+- an override that is rejected but well formed and asks for *less* speed than its source's
+  current one still lowers that source's k (it does not feed the watchdog).
+
+Watchdog times are monotonic seconds (a wall-clock step must not extend them); stamps are
+compared with the bridge's stamp clock (wall clock in realtime, simulation time in lockstep).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from services.robot_bridge.speed_governor import OverrideGate, Watchdog
+
+
+@dataclass
+class _Source:
+    watchdog: Watchdog
+    k: float = 0.0
+    fed_at: float = -math.inf
+    source_stamp_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class Verdict:
+    accepted: bool
+    reason: str
+    lowered: bool = False
+
+
+class OverrideArbiter:
+    def __init__(self, watchdog_timeout_s: float, max_age_ns: int) -> None:
+        self._timeout_s = watchdog_timeout_s
+        self._gate = OverrideGate(max_age_ns=max_age_ns)
+        self._sources: dict[str, _Source] = {}
+
+    def offer(
+        self, source: str, seq: int, stamp_ns: int, k: float, source_stamp_ns: int,
+        now_stamp_ns: int, now_s: float,
+    ) -> Verdict:  # fmt: skip
+        """Pass one override through the gate; `now_s` is the monotonic time of receipt."""
+        accepted, reason = self._gate.accept(seq, stamp_ns, k, now_stamp_ns, source)
+        entry = self._sources.get(source)
+        if not accepted:
+            lowered = (
+                entry is not None
+                and not entry.watchdog.expired(now_s)
+                and not reason.startswith("malformed")
+                and 0.0 <= k < entry.k
+            )
+            if lowered:
+                entry.k = k
+            return Verdict(False, reason, lowered)
+        if entry is None:
+            entry = self._sources[source] = _Source(Watchdog(self._timeout_s))
+        made_at = now_s - max(0, now_stamp_ns - stamp_ns) / 1e9
+        entry.watchdog.feed(made_at)
+        entry.fed_at = max(entry.fed_at, made_at)
+        entry.k = k
+        entry.source_stamp_ns = source_stamp_ns
+        return Verdict(True, reason)
+
+    def _fresh(self, now_s: float) -> list[_Source]:
+        return [s for s in self._sources.values() if not s.watchdog.expired(now_s)]
+
+    def k_watchdog(self, now_s: float) -> float:
+        return 1.0 if self._fresh(now_s) else 0.0
+
+    def k_override(self, now_s: float) -> float:
+        """The minimum k of the fresh sources; 0 when none is fresh."""
+        fresh = self._fresh(now_s)
+        return min(s.k for s in fresh) if fresh else 0.0
+
+    def age_s(self, now_s: float) -> float | None:
+        """Age of the newest accepted override (from when it was made), None before any."""
+        newest = max((s.fed_at for s in self._sources.values()), default=-math.inf)
+        return None if newest == -math.inf else max(0.0, now_s - newest)
+
+    def source_stamp_ns(self, now_s: float) -> int | None:
+        """Capture stamp behind the override in force (the freshest source's)."""
+        fresh = self._fresh(now_s)
+        if not fresh:
+            return None
+        return max(fresh, key=lambda s: s.fed_at).source_stamp_ns
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        return tuple(self._sources)

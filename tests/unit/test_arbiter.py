@@ -1,0 +1,70 @@
+from services.robot_bridge.arbiter import OverrideArbiter
+
+MS = 1_000_000
+
+
+def _arbiter() -> OverrideArbiter:
+    return OverrideArbiter(watchdog_timeout_s=0.1, max_age_ns=100 * MS)
+
+
+def test_nothing_received_means_stop():
+    arbiter = _arbiter()
+    assert arbiter.k_watchdog(0.0) == 0.0 and arbiter.k_override(0.0) == 0.0
+    assert arbiter.age_s(0.0) is None
+
+
+def test_minimum_of_the_fresh_sources_and_a_dead_replica_drops_out():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    assert arbiter.offer("fis-a", 1, t0, 0.9, t0, t0, 1.0).accepted
+    assert arbiter.offer("fis-b", 1, t0, 0.4, t0, t0, 1.0).accepted
+    assert arbiter.k_override(1.05) == 0.4
+    # Only fis-a keeps publishing: once fis-b's watchdog expires, fis-a's k is in force.
+    t1 = t0 + 80 * MS
+    assert arbiter.offer("fis-a", 2, t1, 0.9, t1, t1, 1.08).accepted
+    assert arbiter.k_override(1.12) == 0.9 and arbiter.k_watchdog(1.12) == 1.0
+    assert arbiter.k_watchdog(1.19) == 0.0 and arbiter.k_override(1.19) == 0.0
+
+
+def test_watchdog_counts_from_when_the_override_was_made():
+    arbiter = _arbiter()
+    made = 1_000 * MS
+    received = made + 90 * MS  # delivered late, but not yet stale
+    assert arbiter.offer("fis", 1, made, 1.0, made, received, 5.0).accepted
+    assert arbiter.k_watchdog(5.0 + 0.009) == 1.0
+    assert arbiter.k_watchdog(5.0 + 0.011) == 0.0
+
+
+def test_a_rejected_override_asking_for_less_speed_still_lowers_k():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    arbiter.offer("fis", 5, t0, 1.0, t0, t0, 1.0)
+    verdict = arbiter.offer("fis", 4, t0 - MS, 0.2, t0, t0 + MS, 1.001)
+    assert not verdict.accepted and verdict.lowered
+    assert arbiter.k_override(1.002) == 0.2
+    # ...but a rejected one asking for more never raises it.
+    verdict = arbiter.offer("fis", 3, t0 - 2 * MS, 1.0, t0, t0 + MS, 1.002)
+    assert not verdict.accepted and not verdict.lowered
+    assert arbiter.k_override(1.003) == 0.2
+
+
+def test_a_wall_clock_step_back_stops_the_robot():
+    arbiter = _arbiter()
+    t0 = 10_000 * MS
+    assert arbiter.offer("fis", 1, t0, 1.0, t0, t0, 1.0).accepted
+    # The wall clock steps 5 s back: new overrides look older than the last one and are
+    # rejected; the watchdog runs on the monotonic clock and stops the robot on time.
+    back = t0 - 5_000 * MS
+    for i in range(1, 10):
+        stamp = back + i * 20 * MS
+        assert not arbiter.offer("fis", 1 + i, stamp, 1.0, stamp, stamp, 1.0 + 0.02 * i).accepted
+    assert arbiter.k_watchdog(1.0 + 0.11) == 0.0
+
+
+def test_malformed_never_lowers_or_feeds():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    arbiter.offer("fis", 1, t0, 0.8, t0, t0, 1.0)
+    verdict = arbiter.offer("fis", 2, t0 + MS, float("nan"), t0, t0 + MS, 1.001)
+    assert not verdict.accepted and not verdict.lowered
+    assert arbiter.k_override(1.002) == 0.8
