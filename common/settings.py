@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
-from pydantic import BeforeValidator, Field, ValidationError
+from pydantic import BeforeValidator, Field, ValidationError, field_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
@@ -68,12 +68,14 @@ class ServiceSettings(BaseSettings):
     )
 
     cell: str = Field(
-        "cell1", description="Cell name: the {cell} chunk of every key.", pattern=r"^[\w\-]+$"
+        "cell1",
+        description="Cell name: the {cell} chunk of every key.",
+        pattern=r"^[A-Za-z0-9_\-]+$",
     )
     instance: str = Field(
         default_factory=default_instance,
         description="Instance name of this process (default: host and pid).",
-        pattern=r"^[\w\-]+$",
+        pattern=r"^[A-Za-z0-9_\-]+$",
     )
     mode: Literal["client", "peer"] = Field(
         "client", description="Zenoh mode: client of a router, or peer."
@@ -109,6 +111,13 @@ class ServiceSettings(BaseSettings):
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         return init_settings, env_settings, _ConfigFileSource(settings_cls, _config_file.get())
+
+    @field_validator("password_file", "tls_root_ca")
+    @classmethod
+    def _readable(cls, value: Path | None) -> Path | None:
+        if value is not None and not value.is_file():
+            raise ValueError(f"{value} is not a readable file")
+        return value
 
     def resolved_password(self) -> str | None:
         if self.password_file is not None:
@@ -222,7 +231,10 @@ def load_settings(
 def _describe(exc: ValidationError) -> str:
     lines = []
     for error in exc.errors():
-        where = ".".join(str(p) for p in error["loc"]) or "settings"
+        where = ".".join(str(p) for p in error["loc"])
+        if not where:  # a rule across several settings
+            lines.append(f"  {error['msg']}")
+            continue
         env = ENV_PREFIX + where.upper()
         lines.append(f"  --{where.replace('_', '-')} ({env}): {error['msg']}")
     return "\n".join(lines)

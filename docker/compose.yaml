@@ -1,8 +1,8 @@
 # The cell on Docker: a zenoh router with authentication and access control, and every
 # service as its own container (one image). Before `docker compose up`, create the secrets:
 #   python -m launcher secrets docker/secrets
-# Run a second cell with another project name and HRC_CELL, e.g.
-#   HRC_CELL=cell2 docker compose -p cell2 up
+# Run a second cell with another project name, HRC_CELL and a free host port, e.g.
+#   HRC_CELL=cell2 HRC_ROUTER_PORT=7448 docker compose -p cell2 up
 # Scale a service with `docker compose up --scale workcell_sim=2` (instances take the
 # container's host name, so their liveliness tokens and status keys never collide).
 name: hrc-cell
@@ -33,7 +33,7 @@ services:
       HRC_SAFETY_IDENTITIES: safety_fis
     secrets: [credentials]
     ports:
-      - "7447:7447"
+      - "${HRC_ROUTER_PORT:-7447}:7447"
     healthcheck:
       test: ["CMD", "python", "-m", "launcher", "health", "--tcp", "127.0.0.1:7447"]
       interval: 5s
@@ -43,17 +43,17 @@ services:
 
   robot_bridge:
     <<: *service
-    command: ["services.robot_bridge", "--mode", "client"]
+    command: ["services.robot_bridge", "--cell", "${HRC_CELL:-cell1}",
+              "--connect", "tcp/router:7447", "--mode", "client"]
     environment:
-      HRC_CELL: ${HRC_CELL:-cell1}
-      HRC_CONNECT: tcp/router:7447
       HRC_USER: robot_bridge
       HRC_PASSWORD_FILE: /run/secrets/robot_bridge_password
       HRC_RATE_HZ: "125"
       HRC_WATCHDOG_TIMEOUT_S: "0.1"
     secrets: [robot_bridge_password]
     healthcheck:
-      test: ["CMD", "python", "-m", "launcher", "health", "--service", "robot_bridge"]
+      test: ["CMD", "python", "-m", "launcher", "health", "--service", "robot_bridge",
+             "--cell", "${HRC_CELL:-cell1}", "--connect", "tcp/router:7447"]
       interval: 5s
       timeout: 4s
       retries: 3
@@ -61,16 +61,16 @@ services:
 
   workcell_sim:
     <<: *service
-    command: ["services.workcell_sim", "--mode", "client"]
+    command: ["services.workcell_sim", "--cell", "${HRC_CELL:-cell1}",
+              "--connect", "tcp/router:7447", "--mode", "client"]
     environment:
-      HRC_CELL: ${HRC_CELL:-cell1}
-      HRC_CONNECT: tcp/router:7447
       HRC_USER: workcell_sim
       HRC_PASSWORD_FILE: /run/secrets/workcell_sim_password
       HRC_CLOCK: realtime
     secrets: [workcell_sim_password]
     healthcheck:
-      test: ["CMD", "python", "-m", "launcher", "health", "--service", "workcell_sim"]
+      test: ["CMD", "python", "-m", "launcher", "health", "--service", "workcell_sim",
+             "--cell", "${HRC_CELL:-cell1}", "--connect", "tcp/router:7447"]
       interval: 5s
       timeout: 4s
       retries: 3

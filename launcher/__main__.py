@@ -47,7 +47,9 @@ def _health(args: argparse.Namespace) -> int:
         return 0 if health.tcp_alive(args.tcp) else 1
     from common.settings import ServiceSettings, load_settings
 
-    settings = load_settings(ServiceSettings, [], "python -m launcher health", "")
+    argv = [*(["--cell", args.cell] if args.cell else []),
+            *(["--connect", args.connect] if args.connect else [])]  # fmt: skip
+    settings = load_settings(ServiceSettings, argv, "python -m launcher health", "")
     return 0 if health.service_alive(settings, args.service) else 1
 
 
@@ -87,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     group = p.add_mutually_exclusive_group(required=True)
     group.add_argument("--tcp", metavar="HOST:PORT", help="check that a port accepts connections")
     group.add_argument("--service", help="check this host's instance of a service is alive")
+    p.add_argument("--cell", help="the service's cell (default: HRC_CELL)")
+    p.add_argument("--connect", help="router endpoint (default: HRC_CONNECT); the identity "
+                   "comes from HRC_USER and HRC_PASSWORD_FILE")  # fmt: skip
     p.set_defaults(fn=_health)
     return parser
 

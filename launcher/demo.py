@@ -255,6 +255,12 @@ def render_markdown(summary: dict) -> str:
             f"{stats['latency_ms_p50']} | {stats['latency_ms_p99']} |"
         )
     lines.append("")
+    for instance, published in summary.get("published", {}).items():
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(published.items()))
+        lines.append(f"Published by {instance}: {counts}")
+    if robot.get("k_over_time"):
+        series = " ".join(f"{t:.0f}s:{k:.2f}" for t, k in robot["k_over_time"])
+        lines.append(f"Applied k over time: {series}")
     lines.append(f"True minimum human-robot distance: {summary.get('true_min_distance_m')} m")
     lines.append(f"Regions reached into: {summary.get('reaches_seen')}")
     lines.append(f"Exit codes: {summary['exit_codes']}")

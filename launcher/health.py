@@ -27,7 +27,7 @@ def service_alive(settings: ServiceSettings, service: str, timeout_s: float = 3.
     and a replica cannot pass for another.
     """
     host_prefix = settings.instance.rsplit("-", 1)[0]
-    selector = keys.alive(settings.cell, service, "x").rsplit("/", 1)[0] + f"/{host_prefix}-$*"
+    selector = keys.alive_on_host(settings.cell, service, host_prefix)
     with open_session(settings) as session:
         replies = session.liveliness().get(selector, timeout=timeout_s)
         return any(isinstance(r.ok, zenoh.Sample) for r in replies)

@@ -58,6 +58,7 @@ class CellObserver:
         self.latest_depth: dict[str, DepthFrame] = {}
         self.latest_thermal: dict[str, ThermalFrame] = {}
         self._start = time.monotonic()
+        self._last_override_source: int | None = None
         self._subs = [
             session.declare_subscriber(keys.all_depth(cell), self._on_depth),
             session.declare_subscriber(keys.all_thermal(cell), self._on_thermal),
@@ -100,10 +101,11 @@ class CellObserver:
         t = time.monotonic() - self._start
         with self._lock:
             self.k_series.append((t, state.applied_k, state.cycle, state.mode))
-            if state.override_source_stamp_ns is not None:
-                self.override_latency_ms.append(
-                    (state.stamp_ns - state.override_source_stamp_ns) / 1e6
-                )
+            # Counted once per override: at the first state that applies it.
+            source = state.override_source_stamp_ns
+            if source is not None and source != self._last_override_source:
+                self.override_latency_ms.append((state.stamp_ns - source) / 1e6)
+            self._last_override_source = source
 
     def _on_truth(self, sample: zenoh.Sample) -> None:
         truth = self._decode(SimTruth, sample, "sim/truth")

@@ -20,9 +20,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common import keys
+
 log = logging.getLogger(__name__)
 
-ALL_SERVICES = ("workcell_sim", "sensor_fusion", "predictor", "safety_fis", "robot_bridge")
+ALL_SERVICES = keys.SERVICES
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -80,6 +80,13 @@ class RobotBridge:
         self._last_state = self._state(self._now_ns, self._now_s, 0.0, 0.0)
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
+        if settings.user is None and (settings.mode == "peer" or settings.listen):
+            log.warning(
+                "robot bridge without authentication in %s mode%s: any process that reaches "
+                "it may publish overrides; for development only (deploy behind the router "
+                "with --user and --password-file)", settings.mode,
+                f", listening on {settings.listen}" if settings.listen else "",
+            )  # fmt: skip
 
     # -- the control step ---------------------------------------------------------------------
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from common.settings import ServiceSettings
 
@@ -15,10 +15,13 @@ class RobotBridgeSettings(ServiceSettings):
         "realtime", description="realtime: own timer; lockstep: advance on the simulator's clock."
     )
     watchdog_timeout_s: float = Field(
-        0.1, gt=0, description="No valid override for this long stops the robot (s)."
+        0.1, gt=0, le=1.0, description="No valid override for this long stops the robot (s)."
     )
     override_max_age_s: float = Field(
-        0.1, gt=0, description="Overrides whose stamp is older than this are rejected (s)."
+        0.1,
+        gt=0,
+        le=1.0,
+        description="Overrides older than this are rejected (s); at most the watchdog timeout.",
     )
     stop_time_s: float = Field(
         0.3, gt=0, description="T_S: time to stop from full speed at constant deceleration (s)."
@@ -30,3 +33,9 @@ class RobotBridgeSettings(ServiceSettings):
     base_y: float = Field(0.0, description="Robot base position in the cell frame, y (m).")
     base_z: float = Field(0.0, description="Robot base position in the cell frame, z (m).")
     base_yaw: float = Field(0.0, description="Robot base rotation about z in the cell (rad).")
+
+    @model_validator(mode="after")
+    def _age_within_timeout(self) -> RobotBridgeSettings:
+        if self.override_max_age_s > self.watchdog_timeout_s:
+            raise ValueError("override_max_age_s must not exceed watchdog_timeout_s")
+        return self

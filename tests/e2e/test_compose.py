@@ -64,6 +64,14 @@ def _environment(service: dict, cell: Cell, secrets_map: dict[str, str]) -> dict
     return env
 
 
+def _command(service: dict, cell: Cell) -> list[str]:
+    """Compose's command with its variables resolved and the router made local."""
+    argv = [re.sub(r"\$\{HRC_CELL:-[^}]*\}", cell.cell, str(a)) for a in service["command"]]
+    if "--connect" in argv:
+        argv[argv.index("--connect") + 1] = cell.endpoint
+    return [sys.executable, "-m", *argv]
+
+
 def test_services_start_with_the_compose_command_and_environment(tmp_path):
     compose = _compose()
     identities = [n for n in compose["services"] if n != "router"] + ["observer"]
@@ -87,7 +95,8 @@ def test_services_start_with_the_compose_command_and_environment(tmp_path):
             if name == "router":
                 continue
             env = _environment(service, cell, secrets_map)
-            cell.start(name, [sys.executable, "-m", *service["command"]], env)
+            assert "--cell" in service["command"] and "--connect" in service["command"], name
+            cell.start(name, _command(service, cell), env)
         observer = cell.session("observer")
         for name, service in compose["services"].items():
             if name == "router":
@@ -95,7 +104,7 @@ def test_services_start_with_the_compose_command_and_environment(tmp_path):
             selector = keys.alive_of_service(cell.cell, name)
             wait_for(lambda s=selector: any(r.ok for r in observer.liveliness().get(s, timeout=1)),
                      60, f"{name} alive")  # fmt: skip
-            check = [sys.executable, "-m", *service["healthcheck"]["test"][3:]]
+            check = _command({"command": service["healthcheck"]["test"][3:]}, cell)
             env = {
                 **os.environ,
                 "PYTHONPATH": str(REPO),

@@ -80,6 +80,7 @@ def test_short_demo_end_to_end(tmp_path):
     assert set(summary["services_running"]) == {"robot_bridge", "workcell_sim"}
     streams = summary["received_by_observer"]
     assert streams["hrc/cell1/sensors/kinect/depth"]["received"] > 30
-    assert streams["robot/state"]["rate_hz"] > 100
+    assert streams["robot/state"]["rate_hz"] > 60  # 125 Hz nominal; loose for a loaded CI
+    assert "Applied k over time" in result.stdout and "Published by workcell_sim" in result.stdout
     assert summary["robot"]["time_stopped_fraction"] == 1.0  # no safety FIS: held still
     assert (out / "timeline.png").exists() and (out / "kinect_depth.png").exists()

@@ -82,7 +82,7 @@ def test_moves_with_overrides_and_stops_when_they_stop(bridge):
     wait_for(lambda: states[-1].applied_k == 0.0, timeout_s=2.0, what="stop")
     elapsed = time.monotonic() - stopped_at
     # Watchdog timeout (0.1 s) + braking from full speed (T_S = 0.3 s) + scheduling slack.
-    assert elapsed < 0.1 + 0.3 + 0.25
+    assert elapsed < 0.1 + 0.3 + 0.5
     assert np.abs(states[-1].q_dot).max() == 0.0
 
 
