@@ -67,7 +67,7 @@ class ThrottledLog:
         self._suppressed: dict[str, int] = {}
         self._lock = threading.Lock()
 
-    def warning(self, topic: str, message: str, *args: object) -> None:
+    def warning(self, topic: str, message: str, *args: object, exc_info: bool = False) -> None:
         now = time.monotonic()
         with self._lock:
             if now - self._last.get(topic, -1e9) < self._interval:
@@ -76,7 +76,7 @@ class ThrottledLog:
             self._last[topic] = now
             skipped = self._suppressed.pop(topic, 0)
         suffix = f" ({skipped} more since last report)" if skipped else ""
-        self._logger.warning(message + suffix, *args)
+        self._logger.warning(message + suffix, *args, exc_info=exc_info)
 
 
 class LatestValue(Generic[M]):
@@ -295,7 +295,10 @@ class ServiceRuntime:
                 callback(*args)
             except Exception:
                 self.counters.add("callback_errors")
-                log.exception("%s: error in a zenoh callback", self.service)
+                self._throttled.warning(
+                    f"callback.{getattr(callback, '__name__', '')}",
+                    "%s: error in a zenoh callback", self.service, exc_info=True,
+                )  # fmt: skip
 
         return guarded
 
@@ -371,7 +374,9 @@ class ServiceRuntime:
                 callback()
             except Exception:
                 self.counters.add("step_errors")
-                log.exception("%s: error in the periodic step", self.service)
+                self._throttled.warning(
+                    "step", "%s: error in the periodic step", self.service, exc_info=True
+                )
             deadline += period_s
             delay = deadline - time.monotonic()
             if delay < -period_s:

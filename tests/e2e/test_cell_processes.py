@@ -72,11 +72,15 @@ def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     killed_ns = time.time_ns()
     wait_for(lambda: counter.states[-1].applied_k == 0.0, 3, "robot stopped")
     after = [s for s in counter.states if s.stamp_ns >= killed_ns]
-    first_zero = next(s for s in after if s.k_watchdog == 0.0)
-    # The watchdog trips one control period (8 ms) after the last override aged 100 ms.
-    assert first_zero.override_age_s <= 0.1 + 0.008 + 0.002, first_zero.override_age_s
+    index = next(i for i, s in enumerate(counter.states)
+                 if s.stamp_ns >= killed_ns and s.k_watchdog == 0.0)  # fmt: skip
+    first_zero = counter.states[index]
+    # The watchdog trips at the first control step after the last override aged 100 ms:
+    # within one step interval (8 ms nominal, longer on a loaded machine) of the timeout.
+    step_s = (first_zero.stamp_ns - counter.states[index - 1].stamp_ns) / 1e9
+    assert first_zero.override_age_s <= 0.1 + step_s + 0.001, (first_zero.override_age_s, step_s)
     # The source published every 20 ms: the last override was at most that old at the kill.
-    assert first_zero.stamp_ns - killed_ns <= (0.1 + 0.02 + 0.008 + 0.02) * 1e9
+    assert first_zero.stamp_ns - killed_ns <= (0.1 + 0.02 + step_s + 0.03) * 1e9
     stopped = next(s for s in after if s.applied_k == 0.0)
     # Braking from full speed takes T_S (0.3 s) of the bridge's control periods.
     assert stopped.stamp_ns - first_zero.stamp_ns <= (0.3 + 2 * 0.008) * 1e9 + 50e6

@@ -111,7 +111,7 @@ def test_only_the_safety_identity_reaches_the_robot(secure_cell):
     rejected = probe.latest().overrides_rejected
     publisher.put(_override(cell.cell, seq + 1, 1.0, stamp_ns=time.time_ns() - 1_000_000_000))
     publisher.put(_override(cell.cell, seq + 2, 1.0, stamp_ns=time.time_ns() - 60_000_000))
-    wait_for(lambda: probe.latest().overrides_rejected >= rejected + 1, 5, "rejection")
+    wait_for(lambda: probe.latest().overrides_rejected >= rejected + 2, 5, "both rejected")
     assert probe.latest().k_override == 0.8
     for session in (fis, intruder, observer):
         session.close()

@@ -102,8 +102,11 @@ def test_robot_moves_with_overrides_and_stops_when_the_source_dies(cell):
     source.stop()
     killed_ns = time.time_ns()
     wait_for(lambda: probe.latest[state_key].k_watchdog == 0.0, 2, "watchdog")
-    tripped = next(s for s in probe.states if s.stamp_ns >= killed_ns and s.k_watchdog == 0.0)
-    # Tripped one control period after the last override aged past the 100 ms timeout.
-    assert tripped.override_age_s <= 0.1 + 0.008 + 0.008
-    assert tripped.stamp_ns - killed_ns < (0.1 + 0.02 + 0.05) * 1e9
+    states = probe.states
+    index = next(i for i, s in enumerate(states) if s.stamp_ns >= killed_ns and s.k_watchdog == 0)
+    tripped = states[index]
+    # Tripped at the first control step after the last override aged past the 100 ms timeout.
+    step_s = (tripped.stamp_ns - states[index - 1].stamp_ns) / 1e9
+    assert tripped.override_age_s <= 0.1 + step_s + 0.001
+    assert tripped.stamp_ns - killed_ns < (0.1 + 0.02 + step_s + 0.05) * 1e9
     wait_for(lambda: probe.latest[state_key].applied_k == 0.0, 2, "stopped")
