@@ -28,6 +28,10 @@ def service_alive(settings: ServiceSettings, service: str, timeout_s: float = 3.
     """
     host_prefix = settings.instance.rsplit("-", 1)[0]
     selector = keys.alive_on_host(settings.cell, service, host_prefix)
-    with open_session(settings) as session:
+    try:
+        session = open_session(settings)
+    except zenoh.ZError:
+        return False  # the router is unreachable (or refuses this identity)
+    with session:
         replies = session.liveliness().get(selector, timeout=timeout_s)
         return any(isinstance(r.ok, zenoh.Sample) for r in replies)
