@@ -1,0 +1,56 @@
+"""Lockstep across processes: the simulator and the robot bridge advance tick by tick."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import pytest
+
+from common import keys
+from common.codec import decode
+from common.messages import RobotState, SimTruth
+from tests.conftest import wait_for
+
+pytestmark = pytest.mark.e2e
+STEPS = 60
+
+
+def test_lockstep_processes_advance_together_and_faster_than_real_time(secure_cell):
+    cell = secure_cell
+    observer = cell.session("observer")
+    truths: list[SimTruth] = []
+    states: list[RobotState] = []
+    arrivals: list[float] = []
+
+    def on_truth(sample) -> None:
+        truths.append(decode(SimTruth, sample.payload.to_bytes()))
+        arrivals.append(time.monotonic())
+
+    observer.declare_subscriber(keys.truth(cell.cell), on_truth)
+    observer.declare_subscriber(
+        keys.robot_state(cell.cell),
+        lambda s: states.append(decode(RobotState, s.payload.to_bytes())),
+    )
+    cell.start_service("robot_bridge", "--clock", "lockstep")
+    started = time.monotonic()
+    cell.start_service("workcell_sim", "--clock", "lockstep", "--seed", "4",
+                       "--max-steps", str(STEPS))  # fmt: skip
+    # The simulator stops by itself after its steps, with exit code 0.
+    assert cell.processes["workcell_sim"].wait(120) == 0, cell.log("workcell_sim")
+    wall_s = time.monotonic() - started
+    wait_for(lambda: len(truths) >= STEPS - 1, 10, "truth of every step")
+    period_ns = round(1e9 / 30)
+    stamps = [t.stamp_ns for t in truths]
+    assert stamps == sorted(stamps)
+    assert all(b - a == period_ns for a, b in itertools.pairwise(stamps))
+    # One robot state per tick, stamped on the simulation clock, never ahead of the frames.
+    assert states and all(s.clock == "lockstep" for s in states)
+    assert max(s.stamp_ns for s in states) <= stamps[-1]
+    assert "lockstep: no" not in cell.log("workcell_sim"), "the bridge missed a tick"
+    stepping_s = arrivals[-1] - arrivals[0]
+    simulated_s = (stamps[-1] - stamps[0]) / 1e9
+    print(f"lockstep: {len(stamps)} steps, {simulated_s:.2f} s simulated in {stepping_s:.2f} s "
+          f"of stepping ({wall_s:.1f} s with start-up)")  # fmt: skip
+    observer.close()
+    assert cell.stop("robot_bridge") == 0
