@@ -2,7 +2,7 @@
 
 Data: Vicon Nexus "Trajectories" CSV exports of seated participants reaching forward (F),
 reaching across (A), drinking (D) and combing their hair (C) with the left or right hand
-(see ``/work/shared/data/README.md``). The pipeline, step by step:
+(see ``../shared/data/README.md`` beside the repository). The pipeline, step by step:
 
 1. ``read_vicon_csv``: parse one export (metres, NaN where a sample is empty).
 2. ``fill_gaps``: recover markers of the rigid four-marker clusters from the visible ones by a

@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -98,7 +97,3 @@ def secure_cell(tmp_path) -> Iterator[Cell]:
         yield cell
     finally:
         cell.close()
-
-
-def python() -> str:
-    return sys.executable
