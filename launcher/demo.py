@@ -146,6 +146,9 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted: stopping every process")
+    except zenoh.ZError as exc:
+        interrupted = True
+        log.error("cannot reach the router (%s): see %s", exc, out_dir / "logs" / "router.log")
     finally:
         codes = supervisor.stop()
     summary = build_summary(observer, statuses, codes, alive, services, duration_s, interrupted)
