@@ -1,0 +1,54 @@
+"""The closest pair between a person's points and the robot's link spheres (Costanzo eq. 8).
+
+Consumes the points of one human cluster (cell frame) and the robot's link spheres
+(`RobotState.link_spheres`, rows x, y, z, radius, with the link index of each); produces the
+distance, the human point, the nearest point on the robot's surface, the robot link and the
+index of the human point (to look up its temperature). Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+# Blocks of points keep the (points x spheres) distance matrix in cache for large clusters.
+_BLOCK = 4096
+
+
+@dataclass(frozen=True)
+class ClosestPair:
+    distance_m: float  # surface to point; negative when the point is inside a sphere
+    human_point: NDArray[np.float64]
+    robot_point: NDArray[np.float64]
+    link_index: int
+    point_index: int
+    sphere_index: int
+
+
+def closest_pair(
+    points: NDArray[np.floating], spheres: NDArray[np.floating], sphere_link: NDArray[np.integer]
+) -> ClosestPair | None:
+    """The closest human-point / robot-surface pair, or None without points or spheres."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    spheres = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
+    if len(points) == 0 or len(spheres) == 0:
+        return None
+    centres, radii = spheres[:, :3], spheres[:, 3]
+    best = (np.inf, -1, -1)
+    for start in range(0, len(points), _BLOCK):
+        block = points[start : start + _BLOCK]
+        gaps = np.linalg.norm(block[:, None, :] - centres[None, :, :], axis=2) - radii
+        flat = int(np.argmin(gaps))
+        i, j = divmod(flat, len(spheres))
+        if gaps[i, j] < best[0]:
+            best = (float(gaps[i, j]), start + i, j)
+    distance, i, j = best
+    human = points[i]
+    direction = human - centres[j]
+    norm = float(np.linalg.norm(direction))
+    # A point at a sphere's centre has no direction to it: any surface point is as close.
+    unit = direction / norm if norm > 1e-12 else np.array([1.0, 0.0, 0.0])
+    robot = centres[j] + radii[j] * unit
+    return ClosestPair(distance, human.copy(), robot, int(sphere_link[j]), i, j)
