@@ -1,0 +1,428 @@
+"""Depth segmentation of one camera: background model, background subtraction, cell points.
+
+Consumes depth frames as the cameras publish them (uint16 millimetres, 0 = no reading), the
+camera's intrinsics (`common.messages.CameraInfo` or anything with the same fields) and its
+pose in the cell frame. Produces:
+
+- `BackgroundModel`: per-pixel statistics of an empty cell (robot at its initial pose), fitted
+  from the first N frames and saved to / loaded from an ``.npz`` file so a restarted service
+  does not need an empty cell again;
+- `foreground_mask`: the pixels closer to the camera than the background (F-PREMO eq. 11);
+- `pixels_to_cell_points`: those pixels as (N, 3) float32 points in the cell frame;
+- `voxel_downsample`: one point per occupied voxel.
+
+Pure numpy/opencv: no I/O besides `save`/`load`, no clock, no zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FORMAT_NAME = "hrc-background-model"
+FORMAT_VERSION = 1
+DEFAULT_EPS_BS_M = 0.03
+DEFAULT_NOISE_K = 4.0
+DEFAULT_MIN_VALID_FRACTION = 0.5
+DEFAULT_NEIGHBOURHOOD_PX = 1
+DEFAULT_HOLE_FILL_PX = 4
+# Kinect-class ToF/structured-light noise, sigma(z) = a + b z^2: a per-pixel spread measured on
+# a handful of frames underestimates the true spread, so it is never trusted below this.
+DEFAULT_NOISE_FLOOR_M = (0.0015, 0.0015)
+MAD_TO_SIGMA = 1.4826  # the MAD of a Gaussian is 0.6745 sigma
+UINT16_MAX = np.iinfo(np.uint16).max
+_KEY_BITS = 21  # three signed voxel indices packed into one int64 sort key
+_KEY_HALF = 1 << (_KEY_BITS - 1)
+
+F32 = NDArray[np.float32]
+U16 = NDArray[np.uint16]
+BoolArray = NDArray[np.bool_]
+
+
+class _IntrinsicsLike(Protocol):
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+@dataclass(frozen=True)
+class DepthIntrinsics:
+    """Pinhole intrinsics of a depth camera in pixels; pixel centres at integer (u, v)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        if self.width <= 0 or self.height <= 0 or self.fx <= 0 or self.fy <= 0:
+            raise ValueError("DepthIntrinsics: sizes and focal lengths must be positive")
+
+    @classmethod
+    def from_camera_info(cls, info: _IntrinsicsLike) -> DepthIntrinsics:
+        """From a `CameraInfo` message (or any object with the same six fields)."""
+        return cls(
+            int(info.width), int(info.height),
+            float(info.fx), float(info.fy), float(info.cx), float(info.cy),
+        )  # fmt: skip
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image shape (height, width), the numpy order."""
+        return (self.height, self.width)
+
+    def ray_factors(self) -> tuple[F32, F32]:
+        """Read-only (x/z per column (W,), y/z per row (H,)), cached per intrinsics.
+
+        The pinhole ray of pixel (u, v) is (rx[u], ry[v], 1): separable, so two vectors hold
+        every pixel's ray factors at a fraction of an (H, W, 3) image's memory traffic.
+        """
+        return _ray_factors(self)
+
+
+@lru_cache(maxsize=16)
+def _ray_factors(intrinsics: DepthIntrinsics) -> tuple[F32, F32]:
+    rx = ((np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx).astype(np.float32)
+    ry = ((np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy).astype(np.float32)
+    rx.setflags(write=False)
+    ry.setflags(write=False)
+    return rx, ry
+
+
+# ---------------------------------------------------------------------------------------------
+# Background model
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class BackgroundModel:
+    """Per-pixel statistics of the empty cell for one depth camera.
+
+    `median_mm`: median of the valid readings (NaN where a pixel never had one);
+    `noise_mm`: robust spread of those readings (MAD scaled to sigma), floored by the
+    depth-dependent sensor sigma; `valid_fraction`: share of fit frames with a reading.
+    Pixels valid in fewer than `min_valid_fraction` of the frames are unreliable: their own
+    statistics rest on too few samples, so they borrow their neighbours' (see `reference_mm`).
+    """
+
+    camera_id: str
+    median_mm: F32
+    noise_mm: F32
+    valid_fraction: F32
+    min_valid_fraction: float = DEFAULT_MIN_VALID_FRACTION
+    neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX
+    hole_fill_px: int = DEFAULT_HOLE_FILL_PX
+    max_range_mm: int = UINT16_MAX
+    reference_mm: F32 = field(init=False, repr=False)
+    reference_noise_mm: F32 = field(init=False, repr=False)
+    _limits: dict[tuple[float, float], U16] = field(init=False, default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("median_mm", "noise_mm", "valid_fraction"):
+            # Read-only copies: the cached limits would silently go stale if these changed.
+            array = np.array(getattr(self, name), dtype=np.float32)
+            array.setflags(write=False)
+            setattr(self, name, array)
+        shapes = {self.median_mm.shape, self.noise_mm.shape, self.valid_fraction.shape}
+        if len(shapes) != 1 or self.median_mm.ndim != 2:
+            raise ValueError(f"BackgroundModel {self.camera_id}: arrays must share one 2-D shape")
+        self.reference_mm, self.reference_noise_mm = _reference(
+            self.median_mm, self.noise_mm, self.reliable, self.neighbourhood_px, self.hole_fill_px
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.median_mm.shape  # type: ignore[return-value]
+
+    @property
+    def reliable(self) -> BoolArray:
+        return self.valid_fraction >= self.min_valid_fraction
+
+    @classmethod
+    def fit(
+        cls,
+        frames: ArrayLike,
+        camera_id: str,
+        *,
+        min_valid_fraction: float = DEFAULT_MIN_VALID_FRACTION,
+        neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX,
+        hole_fill_px: int = DEFAULT_HOLE_FILL_PX,
+        noise_floor_m: tuple[float, float] = DEFAULT_NOISE_FLOOR_M,
+        max_range_m: float | None = None,
+    ) -> BackgroundModel:
+        """Fit from depth frames (N, H, W) or a sequence of (H, W) uint16 mm of an empty cell."""
+        stack = _as_frame_stack(frames)
+        valid = stack > 0
+        readings = np.where(valid, stack.astype(np.float32), np.float32(np.nan))
+        with warnings.catch_warnings():
+            # Never-valid pixels are expected (holes, out of range): NaN is their answer.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            median = np.nanmedian(readings, axis=0).astype(np.float32)
+            mad = np.nanmedian(np.abs(readings - median), axis=0).astype(np.float32)
+        floor = _noise_floor_mm(median, noise_floor_m)
+        noise = np.fmax(np.nan_to_num(mad * MAD_TO_SIGMA, nan=0.0), floor).astype(np.float32)
+        max_range_mm = UINT16_MAX if max_range_m is None else round(max_range_m * 1000.0)
+        return cls(
+            camera_id, median, noise, valid.mean(axis=0, dtype=np.float32),
+            min_valid_fraction, neighbourhood_px, hole_fill_px, min(max_range_mm, UINT16_MAX),
+        )  # fmt: skip
+
+    def limit_mm(self, eps_bs_m: float, noise_k: float) -> U16:
+        """Per-pixel depth (mm) below which a reading is foreground, cached per threshold."""
+        key = (float(eps_bs_m), float(noise_k))
+        limit = self._limits.get(key)
+        if limit is None:
+            limit = _limit_mm(self.reference_mm, self.reference_noise_mm, key, self.max_range_mm)
+            self._limits[key] = limit
+        return limit
+
+    def save(self, path: str | Path) -> None:
+        """Write the model as a compressed ``.npz`` with a versioned JSON header."""
+        header = {
+            "format": FORMAT_NAME, "version": FORMAT_VERSION, "camera": self.camera_id,
+            "shape": list(self.shape), "min_valid_fraction": self.min_valid_fraction,
+            "neighbourhood_px": self.neighbourhood_px, "hole_fill_px": self.hole_fill_px,
+            "max_range_mm": self.max_range_mm,
+        }  # fmt: skip
+        # A file object keeps the exact path: np.savez would append ".npz" to a bare name.
+        with open(path, "wb") as out:
+            np.savez_compressed(
+                out, header=np.array(json.dumps(header)), median_mm=self.median_mm,
+                noise_mm=self.noise_mm, valid_fraction=self.valid_fraction,
+            )  # fmt: skip
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        *,
+        camera_id: str | None = None,
+        shape: tuple[int, int] | None = None,
+    ) -> BackgroundModel:
+        """Read a saved model; ValueError when it is not one, or is for another camera/shape."""
+        with np.load(path, allow_pickle=False) as data:
+            header = _read_header(data, path)
+            arrays = {k: data[k].astype(np.float32) for k in _ARRAYS}
+        _check_header(header, path, camera_id, shape)
+        try:
+            camera = str(header["camera"])
+            settings = (
+                float(header["min_valid_fraction"]), int(header["neighbourhood_px"]),
+                int(header["hole_fill_px"]), int(header["max_range_mm"]),
+            )  # fmt: skip
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"background file {path}: incomplete header ({error!r})") from error
+        model = cls(
+            camera, arrays["median_mm"], arrays["noise_mm"],
+            arrays["valid_fraction"], *settings,
+        )  # fmt: skip
+        if model.shape != tuple(header["shape"]):
+            raise ValueError(f"background file {path}: arrays do not match the header's shape")
+        return model
+
+
+_ARRAYS = ("median_mm", "noise_mm", "valid_fraction")
+
+
+def _as_frame_stack(frames: ArrayLike) -> U16:
+    stack = np.asarray(frames)
+    if stack.ndim == 2:
+        stack = stack[None]
+    if stack.ndim != 3 or stack.shape[0] == 0:
+        raise ValueError("BackgroundModel.fit: need one or more (H, W) depth frames")
+    if stack.dtype != np.uint16:
+        raise ValueError(f"BackgroundModel.fit: depth must be uint16 mm, got {stack.dtype}")
+    return stack
+
+
+def _noise_floor_mm(depth_mm: F32, noise_floor_m: tuple[float, float]) -> F32:
+    z = np.nan_to_num(depth_mm, nan=0.0) * 1e-3
+    const_m, quad_per_m = noise_floor_m
+    return ((const_m + quad_per_m * z * z) * 1000.0).astype(np.float32)
+
+
+def _reference(
+    median_mm: F32, noise_mm: F32, reliable: BoolArray, radius: int, hole_fill: int
+) -> tuple[F32, F32]:
+    """The depth each pixel is compared with, and its noise, robust to edges and holes.
+
+    The reference is the nearest reliable background depth within `radius` pixels: at a depth
+    edge the sensor's mixed pixels and sub-pixel jitter move the edge by a pixel from frame to
+    frame, which would otherwise read as "closer than the background". An unreliable pixel
+    takes the nearest of its own median and that neighbourhood value, so a flickering hole is
+    judged against the surface around it; a pixel with nothing in that neighbourhood looks
+    `hole_fill` pixels further, because hole borders of real sensors wander by a few pixels.
+    +inf marks a pixel with no background at all.
+    """
+    near = _min_filter(np.where(reliable, median_mm, np.inf).astype(np.float32), radius)
+    spread = _max_filter(np.where(reliable, noise_mm, 0.0).astype(np.float32), radius)
+    own = np.where(np.isnan(median_mm), np.inf, median_mm)
+    reference = np.where(reliable, near, np.fmin(near, own)).astype(np.float32)
+    unknown = np.isinf(reference)
+    if hole_fill > 0 and unknown.any():
+        wide = _min_filter(np.where(unknown, np.inf, reference).astype(np.float32), hole_fill)
+        reference[unknown] = wide[unknown]
+        spread[unknown] = _max_filter(spread, hole_fill)[unknown]
+    noise = np.fmax(spread, np.nan_to_num(noise_mm, nan=0.0)).astype(np.float32)
+    return reference, noise
+
+
+def _min_filter(image: F32, radius: int) -> F32:
+    if radius <= 0:
+        return image
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.erode(image, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def _max_filter(image: F32, radius: int) -> F32:
+    if radius <= 0:
+        return image
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.dilate(image, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def _limit_mm(
+    reference_mm: F32, noise_mm: F32, threshold: tuple[float, float], max_range_mm: int
+) -> U16:
+    """Readings d (mm, > 0) with d < limit are foreground: reference - d >= max(eps, k sigma)."""
+    eps_bs_m, noise_k = threshold
+    margin = np.fmax(np.float32(eps_bs_m * 1000.0), np.float32(noise_k) * noise_mm)
+    known = np.isfinite(reference_mm)
+    limit = np.where(known, np.floor(reference_mm - margin) + 1.0, max_range_mm + 1.0)
+    limited = np.clip(limit, 0.0, float(UINT16_MAX)).astype(np.uint16)
+    limited.setflags(write=False)
+    return limited
+
+
+def _read_header(data: np.lib.npyio.NpzFile, path: str | Path) -> dict:
+    missing = [k for k in ("header", *_ARRAYS) if k not in data.files]
+    if missing:
+        raise ValueError(f"background file {path}: not a background model (missing {missing})")
+    try:
+        header = json.loads(str(data["header"]))
+    except json.JSONDecodeError as error:
+        raise ValueError(f"background file {path}: unreadable header ({error})") from error
+    if not isinstance(header, dict) or header.get("format") != FORMAT_NAME:
+        raise ValueError(f"background file {path}: not a background model")
+    return header
+
+
+def _check_header(
+    header: dict, path: str | Path, camera_id: str | None, shape: tuple[int, int] | None
+) -> None:
+    if header.get("version") != FORMAT_VERSION:
+        raise ValueError(
+            f"background file {path}: format version {header.get('version')}, "
+            f"this code reads version {FORMAT_VERSION}"
+        )
+    if camera_id is not None and header.get("camera") != camera_id:
+        raise ValueError(
+            f"background file {path} is for camera {header.get('camera')!r}, not {camera_id!r}"
+        )
+    if shape is not None and tuple(header.get("shape", ())) != tuple(shape):
+        raise ValueError(
+            f"background file {path} has shape {tuple(header.get('shape', ()))}, "
+            f"frames are {tuple(shape)}"
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-frame work
+# ---------------------------------------------------------------------------------------------
+
+
+def foreground_mask(
+    depth_mm: U16,
+    background: BackgroundModel,
+    eps_bs_m: float = DEFAULT_EPS_BS_M,
+    *,
+    noise_k: float = DEFAULT_NOISE_K,
+) -> BoolArray:
+    """F-PREMO eq. 11: valid pixels closer than the background by max(eps_bs, k * sigma).
+
+    A reading of 0 (no reading) is never foreground. Where the background has no depth at all
+    (never valid in or around the pixel during the fit, e.g. beyond range or a black surface),
+    any valid reading within the camera's range is foreground: something appeared where there
+    was nothing, and for a safety cell a missed person costs more than a false alarm.
+    """
+    depth = np.asarray(depth_mm)
+    if depth.dtype != np.uint16 or depth.shape != background.shape:
+        raise ValueError(
+            f"foreground_mask: expected uint16 {background.shape} depth for camera "
+            f"{background.camera_id!r}, got {depth.dtype} {depth.shape}"
+        )
+    mask = depth < background.limit_mm(eps_bs_m, noise_k)
+    mask &= depth != 0
+    return mask
+
+
+def pixels_to_cell_points(
+    depth_mm: U16,
+    mask: BoolArray,
+    intrinsics: DepthIntrinsics,
+    pose_cell_from_camera: ArrayLike,
+) -> F32:
+    """The masked pixels with a reading as (N, 3) float32 points in the cell frame."""
+    depth = np.asarray(depth_mm)
+    if depth.shape != intrinsics.shape or np.shape(mask) != intrinsics.shape:
+        raise ValueError(
+            f"pixels_to_cell_points: depth {depth.shape} / mask {np.shape(mask)} do not match "
+            f"intrinsics {intrinsics.shape}"
+        )
+    # Flat indices: np.nonzero on a 2-D mask costs ten times more than on its flat view.
+    flat = np.flatnonzero(mask)
+    readings = depth.reshape(-1)[flat]
+    has_reading = readings != 0
+    flat, readings = flat[has_reading], readings[has_reading]
+    rows, cols = np.divmod(flat, intrinsics.width)
+    z = readings.astype(np.float32) * np.float32(1e-3)
+    rx, ry = intrinsics.ray_factors()
+    camera_points = np.empty((len(z), 3), dtype=np.float32)
+    np.multiply(rx[cols], z, out=camera_points[:, 0])
+    np.multiply(ry[rows], z, out=camera_points[:, 1])
+    camera_points[:, 2] = z
+    pose = np.asarray(pose_cell_from_camera, dtype=np.float32)
+    points = camera_points @ pose[:3, :3].T
+    points += pose[:3, 3]
+    return points
+
+
+def voxel_downsample(points: ArrayLike, voxel_m: float) -> F32:
+    """One point per occupied voxel of edge `voxel_m`: the mean of its points, (M, 3) float32.
+
+    Voxel (i, j, k) holds the points with floor(p / voxel_m) = (i, j, k); the output is sorted
+    by (i, j, k), so equal inputs give equal outputs. Voxel indices must lie within +-2**20
+    (a kilometre at 1 mm voxels), else ValueError.
+    """
+    if voxel_m <= 0:
+        raise ValueError("voxel_downsample: voxel_m must be positive")
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros((0, 3), dtype=np.float32)
+    # (3, N) rows: every reduction below then runs over contiguous memory, several times faster.
+    columns = np.ascontiguousarray(p.T)
+    cells = np.floor(columns / voxel_m).astype(np.int64)
+    if not np.all(np.abs(cells) < _KEY_HALF):
+        raise ValueError("voxel_downsample: points too far from the origin for this voxel size")
+    cells += _KEY_HALF
+    keys = (cells[0] << (2 * _KEY_BITS)) | (cells[1] << _KEY_BITS) | cells[2]
+    # One sort and segment sums: a third of the cost of np.unique(return_inverse=True).
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    starts = np.flatnonzero(np.r_[True, sorted_keys[1:] != sorted_keys[:-1]])
+    sums = np.add.reduceat(columns[:, order], starts, axis=1)
+    counts = np.diff(np.r_[starts, len(sorted_keys)])
+    return np.ascontiguousarray((sums / counts).T, dtype=np.float32)
