@@ -1,0 +1,190 @@
+"""The per-frame-set work of sensor fusion, pure: frames and robot spheres in, people out.
+
+Consumes one depth frame per depth camera (uint16 mm), optionally a thermal frame (deg C),
+the robot's link spheres of the instant closest to the frames, and the detector's verdicts
+so far; produces the human clusters (points, temperatures, stable ids, labels) and the
+closest human-robot pair with its Kalman-tracked point. Stages, timed one by one (the
+paper's fig. 11 breakdown): foreground (eq. 11) and back-projection per camera, merge and
+voxel downsampling, robot self-filter, connected-voxel clustering with stable ids,
+temperatures from the thermal camera, closest pair (eq. 8), Kalman filter.
+
+The detector is not a stage: it runs elsewhere at its own rate and only leaves verdicts in
+the `VerdictBook`; a cluster without a recent verdict counts as a person.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.sensor_fusion.closest import ClosestPair, closest_pair
+from services.sensor_fusion.clustering import ClusterTracker, euclidean_clusters
+from services.sensor_fusion.fusion import Pinhole, temperatures_at
+from services.sensor_fusion.segmentation import (
+    BackgroundModel,
+    DepthIntrinsics,
+    foreground_mask,
+    pixels_to_cell_points,
+    voxel_downsample,
+)
+from services.sensor_fusion.self_filter import remove_robot_points
+from services.sensor_fusion.tracking import ClosestPointTracker, TrackedPoint
+from services.sensor_fusion.validation import Label, VerdictBook
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    eps_bs_m: float = 0.03  # F-PREMO eq. 11
+    noise_k: float = 4.0
+    voxel_m: float = 0.02
+    cluster_tolerance_m: float = 0.06
+    eps_worker: int = 40  # clusters with more points are person candidates
+    robot_padding_m: float = 0.04
+
+
+@dataclass(frozen=True)
+class DepthCamera:
+    camera_id: str
+    intrinsics: DepthIntrinsics
+    pose_cell_from_camera: NDArray[np.float64]
+    background: BackgroundModel
+
+
+@dataclass(frozen=True)
+class HumanCluster:
+    cluster_id: int
+    points: NDArray[np.float32]
+    temperatures_c: NDArray[np.float32]
+    label: Label
+    confidence: float
+
+
+@dataclass(frozen=True)
+class Perception:
+    clusters: tuple[HumanCluster, ...]
+    closest: ClosestPair | None
+    closest_cluster_id: int
+    closest_temperature_c: float | None
+    tracked: TrackedPoint | None
+    stage_ms: dict[str, float] = field(default_factory=dict)
+    foreground_points: int = 0
+
+
+class _Stopwatch:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.ms[stage] = self.ms.get(stage, 0.0) + (now - self._last) * 1e3
+        self._last = now
+
+
+class PerceptionPipeline:
+    def __init__(
+        self,
+        config: PerceptionConfig,
+        cameras: dict[str, DepthCamera],
+        thermal_camera: Pinhole | None = None,
+        verdicts: VerdictBook | None = None,
+    ) -> None:
+        self.config = config
+        self.cameras = cameras
+        self.thermal_camera = thermal_camera
+        self.verdicts = verdicts or VerdictBook()
+        self._ids = ClusterTracker(voxel_m=config.cluster_tolerance_m)
+        self._tracker = ClosestPointTracker()
+
+    def process(
+        self,
+        depth_mm: dict[str, NDArray[np.uint16]],
+        spheres: NDArray[np.float64],
+        sphere_link: NDArray[np.integer],
+        time_s: float,
+        temperature_c: NDArray[np.float32] | None = None,
+    ) -> Perception:
+        watch = _Stopwatch()
+        points = self._foreground_points(depth_mm, watch)
+        count = len(points)
+        points = voxel_downsample(points, self.config.voxel_m) if count else points
+        watch.lap("downsample")
+        if len(points):
+            points = points[remove_robot_points(points, spheres, self.config.robot_padding_m)]
+        watch.lap("self_filter")
+        clusters = self._clusters(points, time_s, watch)
+        temps = self._temperatures(clusters, temperature_c)
+        watch.lap("thermal")
+        people = [c for c in temps if c.label != "not_person"]
+        pair, owner = self._closest(people, spheres, sphere_link)
+        watch.lap("closest")
+        tracked, temperature = None, None
+        if pair is not None:
+            tracked = self._tracker.update(pair.human_point, time_s, owner.cluster_id)
+            t = float(owner.temperatures_c[pair.point_index])
+            temperature = t if np.isfinite(t) else None
+        else:
+            self._tracker.reset()
+        watch.lap("kalman")
+        return Perception(
+            tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
+            watch.ms, count,
+        )  # fmt: skip
+
+    def _foreground_points(self, depth_mm: dict, watch: _Stopwatch) -> NDArray[np.float32]:
+        parts = []
+        for camera_id, camera in self.cameras.items():
+            frame = depth_mm.get(camera_id)
+            if frame is None:
+                continue
+            mask = foreground_mask(frame, camera.background, self.config.eps_bs_m,
+                                   noise_k=self.config.noise_k)  # fmt: skip
+            parts.append(
+                pixels_to_cell_points(frame, mask, camera.intrinsics, camera.pose_cell_from_camera)
+            )
+        watch.lap("foreground")
+        return np.vstack(parts) if parts else np.zeros((0, 3), np.float32)
+
+    def _clusters(self, points, time_s: float, watch: _Stopwatch) -> list[HumanCluster]:
+        if len(points) == 0:
+            self._ids.update(points, np.zeros(0, np.int32))
+            watch.lap("clustering")
+            return []
+        labels = euclidean_clusters(points, self.config.cluster_tolerance_m, self.config.eps_worker)
+        ids = self._ids.update(points, labels)
+        watch.lap("clustering")
+        self.verdicts.forget(set(self._ids.live_ids))
+        clusters = []
+        for k, cluster_id in enumerate(ids):
+            label, confidence = self.verdicts.label(int(cluster_id), time_s)
+            members = points[labels == k]
+            clusters.append(HumanCluster(int(cluster_id), members,
+                                         np.full(len(members), np.nan, np.float32), label,
+                                         confidence))  # fmt: skip
+        return clusters
+
+    def _temperatures(self, clusters, temperature_c) -> list[HumanCluster]:
+        if temperature_c is None or self.thermal_camera is None:
+            return clusters
+        return [
+            HumanCluster(
+                c.cluster_id,
+                c.points,
+                temperatures_at(c.points, temperature_c, self.thermal_camera),
+                c.label,
+                c.confidence,
+            )
+            for c in clusters
+        ]
+
+    @staticmethod
+    def _closest(people, spheres, sphere_link) -> tuple[ClosestPair | None, HumanCluster | None]:
+        best, owner = None, None
+        for cluster in people:
+            pair = closest_pair(cluster.points, spheres, sphere_link)
+            if pair is not None and (best is None or pair.distance_m < best.distance_m):
+                best, owner = pair, cluster
+        return best, owner

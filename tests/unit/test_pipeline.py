@@ -1,0 +1,85 @@
+"""The perception pipeline on simulated frames against the simulator's ground truth."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from common.robot_model import sia5d
+from services.sensor_fusion.pipeline import DepthCamera, PerceptionConfig, PerceptionPipeline
+from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
+from services.sensor_fusion.validation import VerdictBook
+from services.workcell_sim.motion import ProceduralEpisodes
+from services.workcell_sim.world import RobotGeometry, Workcell
+
+
+def _robot(q):
+    model = sia5d()
+    centres, radii, links = model.link_spheres(q)
+    spheres = np.column_stack([centres, radii])
+    return RobotGeometry(spheres, model.link_transforms(q)[1:, :3, 3]), spheres, links
+
+
+@pytest.fixture(scope="module")
+def setup():
+    q0 = np.zeros(7)
+    geometry, spheres, links = _robot(q0)
+    empty = Workcell(None, seed=11)
+    frames = [empty.step(i / 30, geometry) for i in range(15)]
+    cameras = {}
+    for spec in empty.rig:
+        if spec.kind != "depth":
+            continue
+        k = spec.intrinsics
+        background = BackgroundModel.fit([f.depth_mm[spec.camera_id] for f in frames],
+                                         spec.camera_id)  # fmt: skip
+        cameras[spec.camera_id] = DepthCamera(
+            spec.camera_id, DepthIntrinsics(k.width, k.height, k.fx, k.fy, k.cx, k.cy),
+            spec.pose_cell_from_camera, background,
+        )  # fmt: skip
+    thermal_spec = next(s for s in empty.rig if s.kind == "thermal")
+    k = thermal_spec.intrinsics
+    pose = thermal_spec.pose_cell_from_camera
+    thermal = SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx,
+                              cy=k.cy, pose_cell_from_camera=pose)  # fmt: skip
+    return cameras, thermal, geometry, spheres, links
+
+
+def test_empty_cell_has_no_people(setup):
+    cameras, thermal, geometry, spheres, links = setup
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
+    empty = Workcell(None, seed=12)
+    for i in range(5):
+        frames = empty.step(i / 30, geometry)
+        result = pipeline.process(frames.depth_mm, spheres, links, i / 30,
+                                  frames.temperature_c["thermal"])  # fmt: skip
+        assert result.clusters == () and result.closest is None
+
+
+def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
+    cameras, thermal, geometry, spheres, links = setup
+    verdicts = VerdictBook()
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, verdicts)
+    cell = Workcell(ProceduralEpisodes(3), seed=13, decoys=False)
+    ids = set()
+    for i in range(20):
+        t = 10.0 + i / 30
+        frames = cell.step(t, geometry)
+        result = pipeline.process(frames.depth_mm, spheres, links, t,
+                                  frames.temperature_c["thermal"])  # fmt: skip
+        assert frames.truth.worker_present
+        assert result.clusters, "the worker must be found whenever visible"
+        assert result.closest is not None
+        # The measured distance is within a few cm of the simulator's true one.
+        assert abs(result.closest.distance_m - frames.truth.min_distance_m) < 0.06
+        ids.add(result.closest_cluster_id)
+    assert len(ids) == 1, "the worker keeps one cluster id"
+    assert result.tracked is not None and not result.tracked.restarted
+    assert set(result.stage_ms) >= {"foreground", "self_filter", "clustering", "closest", "kalman"}
+    warm = np.concatenate([c.temperatures_c for c in result.clusters])
+    assert np.nanmax(warm) > 33.0, "skin is seen by the thermal camera"
+    # Once the detector says the cluster is not a person, it no longer counts.
+    verdicts.record(result.closest_cluster_id, 0.1, t)
+    frames = cell.step(t + 1 / 30, geometry)
+    later = pipeline.process(frames.depth_mm, spheres, links, t + 1 / 30)
+    assert later.closest is None or later.closest_cluster_id != result.closest_cluster_id
