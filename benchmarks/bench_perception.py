@@ -1,0 +1,102 @@
+"""Benchmark of sensor fusion's per-frame-set work on one core (issue 3 goal: <= 8 ms).
+
+Two depth cameras (kinect 512x424, realsense 640x360) and the thermal camera of the
+simulated cell, a worker reaching into the boxes while the robot stands at its initial pose;
+the detector is off the critical path (not timed). Prints the mean cost per stage (the
+paper's fig. 11 breakdown), the total against the goal, and how the total grows with the
+number of foreground points.
+
+    python benchmarks/bench_perception.py --frames 300
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common.robot_model import sia5d  # noqa: E402
+from services.sensor_fusion.pipeline import (  # noqa: E402
+    DepthCamera,
+    PerceptionConfig,
+    PerceptionPipeline,
+)
+from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics  # noqa: E402
+from services.workcell_sim.motion import ProceduralEpisodes  # noqa: E402
+from services.workcell_sim.world import RobotGeometry, Workcell  # noqa: E402
+
+GOAL_MS = 8.0
+
+
+def build(seed: int):
+    model = sia5d()
+    q = np.zeros(7)
+    centres, radii, links = model.link_spheres(q)
+    spheres = np.column_stack([centres, radii])
+    geometry = RobotGeometry(spheres, model.link_transforms(q)[1:, :3, 3])
+    empty = Workcell(None, seed=seed)
+    frames = [empty.step(i / 30, geometry) for i in range(20)]
+    cameras, thermal = {}, None
+    for spec in empty.rig:
+        k = spec.intrinsics
+        if spec.kind == "thermal":
+            thermal = SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy,
+                                      cx=k.cx, cy=k.cy,
+                                      pose_cell_from_camera=spec.pose_cell_from_camera)  # fmt: skip
+            continue
+        background = BackgroundModel.fit([f.depth_mm[spec.camera_id] for f in frames],
+                                         spec.camera_id)  # fmt: skip
+        cameras[spec.camera_id] = DepthCamera(
+            spec.camera_id, DepthIntrinsics(k.width, k.height, k.fx, k.fy, k.cx, k.cy),
+            spec.pose_cell_from_camera, background,
+        )  # fmt: skip
+    return cameras, thermal, geometry, spheres, links
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    cameras, thermal, geometry, spheres, links = build(args.seed)
+    cell = Workcell(ProceduralEpisodes(args.seed), seed=args.seed + 1)
+    sim_frames = [cell.step(5.0 + i / 30, geometry) for i in range(args.frames)]
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
+    stages: dict[str, list[float]] = {}
+    totals, counts = [], []
+    for i, frames in enumerate(sim_frames):
+        result = pipeline.process(frames.depth_mm, spheres, links, 5.0 + i / 30,
+                                  frames.temperature_c["thermal"])  # fmt: skip
+        for stage, ms in result.stage_ms.items():
+            stages.setdefault(stage, []).append(ms)
+        totals.append(sum(result.stage_ms.values()))
+        counts.append(result.foreground_points)
+    totals_a, counts_a = np.array(totals[10:]), np.array(counts[10:])  # after warm-up
+    print(f"frame sets: {len(totals_a)} (2 depth cameras + thermal, one core)")
+    for stage, values in stages.items():
+        print(f"  {stage:<12} {np.mean(values[10:]):6.2f} ms")
+    mean = totals_a.mean()
+    print(f"total: mean {mean:.2f} ms, p50 {np.median(totals_a):.2f}, "
+          f"p99 {np.percentile(totals_a, 99):.2f} ms; goal {GOAL_MS} ms: ratio "
+          f"{GOAL_MS / mean:.2f} ({'met' if mean <= GOAL_MS else 'NOT met'})")  # fmt: skip
+    if counts_a.max() > counts_a.min():
+        slope, intercept = np.polyfit(counts_a, totals_a, 1)
+        print(f"growth: {intercept:.2f} ms + {slope * 1000:.3f} ms per 1000 foreground points "
+              f"(foreground points {counts_a.min()}..{counts_a.max()})")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
