@@ -16,8 +16,12 @@ most one on every axis). Consequences, with t = tolerance_m:
   joins points that single-linkage at 2 * sqrt(3) * t would keep apart.
 
 So the partition is coarser than (or equal to) single-linkage clustering at t and finer than
-(or equal to) single-linkage at 2 * sqrt(3) * t. Points with a non-finite coordinate get -1.
-Labels are 0..K-1 in decreasing order of cluster size.
+(or equal to) single-linkage at 2 * sqrt(3) * t (p / t is computed in float64, so only pairs
+within rounding of a bound can differ). `min_points` counts points, not voxels. Points with a
+non-finite coordinate get -1. Labels are 0..K-1 in decreasing order of cluster size.
+
+The voxel graph is built from a dense voxel-id grid over the points' bounding box when that box
+is small enough, else from sorted voxel keys; its components come from scipy's csgraph.
 """
 
 from __future__ import annotations
