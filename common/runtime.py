@@ -249,6 +249,14 @@ class ServiceRuntime:
         self._subscribe(key, model, name, deliver)
         return target
 
+    def subscribe(self, key: str, model: type[M], name: str, on_message: Callable[[M], None]):
+        """Subscribe with a callback of the service's own (decoded, counted, guarded).
+
+        The callback runs in zenoh's thread: it must only store the message (e.g. per camera)
+        or set an event, never block.
+        """
+        self._subscribe(key, model, name, on_message)
+
     def queue(self, key: str, model: type[M], name: str, maxsize: int = 256) -> CommandQueue[M]:
         """Subscribe to a command stream: every sample is kept, in order, up to maxsize."""
         target: CommandQueue[M] = CommandQueue(name, self.counters, maxsize)

@@ -76,6 +76,28 @@ services:
       retries: 3
       start_period: 15s
 
+  sensor_fusion:
+    <<: *service
+    command: ["services.sensor_fusion", "--cell", "${HRC_CELL:-cell1}",
+              "--connect", "tcp/router:7447", "--mode", "client",
+              "--background-dir", "/data/background"]
+    environment:
+      HRC_USER: sensor_fusion
+      HRC_PASSWORD_FILE: /run/secrets/sensor_fusion_password
+    secrets: [sensor_fusion_password]
+    volumes:
+      - background:/data/background
+    healthcheck:
+      test: ["CMD", "python", "-m", "launcher", "health", "--service", "sensor_fusion",
+             "--cell", "${HRC_CELL:-cell1}", "--connect", "tcp/router:7447"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 15s
+
+volumes:
+  background:
+
 secrets:
   credentials:
     file: ./secrets/credentials.txt
@@ -83,3 +105,5 @@ secrets:
     file: ./secrets/robot_bridge.password
   workcell_sim_password:
     file: ./secrets/workcell_sim.password
+  sensor_fusion_password:
+    file: ./secrets/sensor_fusion.password

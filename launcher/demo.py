@@ -49,7 +49,10 @@ def start_cell(
     dictionary = credentials.dictionary if credentials else None
     supervisor.start(ProcessSpec("router", router_argv(endpoint, dictionary), {}))
     for service in implemented_services():
-        extra = ["--seed", str(seed)] if service == "workcell_sim" else []
+        extra = {
+            "workcell_sim": ["--seed", str(seed)],
+            "sensor_fusion": ["--background-dir", str(out_dir / "background")],
+        }.get(service, [])
         supervisor.start(
             ProcessSpec(
                 service,

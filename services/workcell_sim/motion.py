@@ -51,10 +51,36 @@ class ProceduralEpisodes:
         return truth._replace(start_s=truth.start_s + offset, end_s=truth.end_s + offset)
 
 
+class Delayed:
+    """A motion source whose worker appears only after `delay_s` (an empty cell before)."""
+
+    def __init__(self, source, delay_s: float) -> None:
+        self._source = source
+        self._delay_s = delay_s
+
+    @property
+    def dims(self) -> BodyDimensions:
+        return self._source.dims
+
+    def pose_at(self, t: float) -> BodyPose | None:
+        return None if t < self._delay_s else self._source.pose_at(t - self._delay_s)
+
+    def truth_at(self, t: float) -> ReachTruth:
+        if t < self._delay_s:
+            return NO_REACH
+        truth = self._source.truth_at(t - self._delay_s)
+        if truth.start_s is None:
+            return truth
+        return truth._replace(start_s=truth.start_s + self._delay_s,
+                              end_s=truth.end_s + self._delay_s)  # fmt: skip
+
+
 def motion_source(settings: WorkcellSimSettings):
     if settings.motion == "procedural":
-        return ProceduralEpisodes(settings.seed)
-    return mocap_source(settings.mocap_path, settings.mocap_participants, settings.seed)
+        source = ProceduralEpisodes(settings.seed)
+    else:
+        source = mocap_source(settings.mocap_path, settings.mocap_participants, settings.seed)
+    return Delayed(source, settings.worker_delay_s) if settings.worker_delay_s > 0 else source
 
 
 def mocap_source(root: Path, participants: list[str], seed: int):

@@ -32,6 +32,12 @@ class WorkcellSimSettings(ServiceSettings):
     )
     decoys: bool = Field(True, description="Place the mannequin and the coat rack in the cell.")
     worker: bool = Field(True, description="Put a worker in the cell (off: an empty cell).")
+    worker_delay_s: float = Field(
+        2.0,
+        ge=0,
+        description="The cell stays empty this long at the start (s), so that "
+        "perception can capture its background model.",
+    )
     lockstep_await_override: bool = Field(
         False, description="In lockstep, also wait for the override computed from each frame set."
     )

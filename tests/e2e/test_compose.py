@@ -69,6 +69,8 @@ def _command(service: dict, cell: Cell) -> list[str]:
     argv = [re.sub(r"\$\{HRC_CELL:-[^}]*\}", cell.cell, str(a)) for a in service["command"]]
     if "--connect" in argv:
         argv[argv.index("--connect") + 1] = cell.endpoint
+    if "--background-dir" in argv:  # a container volume: here, the test's folder
+        argv[argv.index("--background-dir") + 1] = str(cell.tmp / "background")
     return [sys.executable, "-m", *argv]
 
 

@@ -12,6 +12,7 @@ import pytest
 
 from common import keys
 from launcher.demo import observer_session, start_cell
+from launcher.supervisor import implemented_services
 from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.e2e
@@ -53,7 +54,7 @@ def test_demo_runs_writes_its_summary_and_stops_on_ctrl_c(tmp_path):
     demo = subprocess.Popen(argv, cwd=REPO, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)  # fmt: skip
     try:
-        logs = [out / "logs" / f"{s}.log" for s in ("workcell_sim", "robot_bridge")]
+        logs = [out / "logs" / f"{s}.log" for s in implemented_services()]
         # Until a process has its handlers (its first ~0.1 s) a signal simply kills it.
         wait_for(lambda: all(p.exists() and "up on cell" in p.read_text() for p in logs), 60,
                  "services up")  # fmt: skip
@@ -77,7 +78,7 @@ def test_short_demo_end_to_end(tmp_path):
     result = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["services_running"]) == {"robot_bridge", "workcell_sim"}
+    assert set(summary["services_running"]) == {"robot_bridge", "workcell_sim", "sensor_fusion"}
     streams = summary["received_by_observer"]
     assert streams["hrc/cell1/sensors/kinect/depth"]["received"] > 30
     assert streams["robot/state"]["rate_hz"] > 60  # 125 Hz nominal; loose for a loaded CI

@@ -38,7 +38,7 @@ def run_lockstep(seed: int) -> tuple[str, list[float], int]:
     rb_settings = RobotBridgeSettings(cell=CELL, instance="rb", mode="peer", clock="lockstep")
     sim_settings = WorkcellSimSettings(
         cell=CELL, instance="sim", mode="peer", clock="lockstep", seed=seed, max_steps=STEPS,
-        lockstep_await_override=True,
+        lockstep_await_override=True, worker_delay_s=0.0,
     )  # fmt: skip
     rb_runtime = ServiceRuntime("robot_bridge", rb_settings, session=session)
     sim_runtime = ServiceRuntime("workcell_sim", sim_settings, session=session)

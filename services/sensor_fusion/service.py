@@ -1,0 +1,308 @@
+"""The sensor fusion node: frames and robot state in, people and the closest pair out.
+
+Consumes `sensors/{camera}/depth` and `sensors/{camera}/info` of every depth camera,
+`sensors/{thermal}/thermal`, and `robot/state`; produces `perception/humans` (the clusters'
+downsampled points with temperatures, stable ids and labels) and `perception/closest` (the
+closest human-robot pair, raw and Kalman-tracked) for every frame set.
+
+Fails towards a stopped robot: until every depth camera has a background model nothing is
+published (the safety FIS then times out and stops the robot), and a frame set without a
+robot state close to it in time publishes no closest pair either. A cluster the detector has
+not shown to be something else is a person.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from common import keys
+from common.codec import CodecError, decode
+from common.messages import (
+    CameraInfo,
+    ClosestPoints,
+    DepthFrame,
+    HumanClusters,
+    RobotState,
+    ThermalFrame,
+)
+from common.robot_model import sia5d
+from common.runtime import ServiceRuntime, ThrottledLog
+from services.sensor_fusion.pipeline import (
+    DepthCamera,
+    Perception,
+    PerceptionConfig,
+    PerceptionPipeline,
+)
+from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
+from services.sensor_fusion.settings import SensorFusionSettings
+from services.sensor_fusion.tracking import robot_point_velocity
+
+log = logging.getLogger(__name__)
+SERVICE = "sensor_fusion"
+MAX_ROBOT_STATE_GAP_S = 0.1  # a robot state farther than this from the frames is too old
+STALE_CAMERA_S = 0.5
+
+
+class SensorFusion:
+    def __init__(self, runtime: ServiceRuntime, settings: SensorFusionSettings) -> None:
+        self._runtime = runtime
+        self._settings = settings
+        self._throttled = ThrottledLog(log)
+        self._config = PerceptionConfig(
+            eps_bs_m=settings.eps_bs_m, voxel_m=settings.voxel_m,
+            cluster_tolerance_m=settings.cluster_tolerance_m, eps_worker=settings.eps_worker,
+            robot_padding_m=settings.robot_padding_m,
+        )  # fmt: skip
+        self._infos: dict[str, CameraInfo] = {}
+        self._frames: dict[str, DepthFrame] = {}
+        self._thermal: ThermalFrame | None = None
+        self._states: deque[RobotState] = deque(maxlen=64)
+        self._capture: dict[str, list[np.ndarray]] = {}
+        self._backgrounds: dict[str, BackgroundModel] = {}
+        self._pipeline: PerceptionPipeline | None = None
+        self._last_set_ns = -1
+        self._arrived = threading.Event()
+        self._model = sia5d()
+        cell = settings.cell
+        runtime.subscribe(keys.all_camera_info(cell), CameraInfo, "camera_info", self._on_info)
+        runtime.subscribe(keys.all_depth(cell), DepthFrame, "depth", self._on_depth)
+        runtime.subscribe(keys.all_thermal(cell), ThermalFrame, "thermal", self._on_thermal)
+        runtime.subscribe(keys.robot_state(cell), RobotState, "robot_state", self._states.append)
+        self._humans_pub = runtime.publisher(keys.humans(cell), "humans")
+        self._closest_pub = runtime.publisher(keys.closest(cell), "closest", express=True)
+        self._query_camera_info()
+        runtime.add_status(self._status_details)
+        runtime.set_notes(self._notes)
+
+    # -- inputs (zenoh threads: store and signal only) -----------------------------------------
+
+    def _on_info(self, info: CameraInfo) -> None:
+        self._infos[info.camera] = info
+
+    def _on_depth(self, frame: DepthFrame) -> None:
+        self._frames[frame.camera] = frame
+        self._arrived.set()
+
+    def _on_thermal(self, frame: ThermalFrame) -> None:
+        if frame.camera == self._settings.thermal_camera:
+            self._thermal = frame
+
+    def _query_camera_info(self) -> None:
+        replies = self._runtime.session.get(keys.all_camera_info(self._settings.cell), timeout=2.0)
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                self._on_info(decode(CameraInfo, reply.ok.payload.to_bytes()))
+            except CodecError as exc:
+                self._throttled.warning("info", "bad camera info reply: %s", exc)
+
+    # -- the work loop ------------------------------------------------------------------------
+
+    def run(self) -> None:
+        stop = self._runtime.stop_event
+        while not stop.is_set():
+            if not self._arrived.wait(0.1):
+                continue
+            self._arrived.clear()
+            try:
+                self.step()
+            except Exception:
+                self._runtime.counters.add("step_errors")
+                self._throttled.warning("step", "error processing a frame set", exc_info=True)
+
+    def step(self) -> Perception | None:
+        frame_set = self._frame_set()
+        if frame_set is None:
+            return None
+        if not self._ready(frame_set):
+            return None
+        with self._runtime.processing():
+            return self._process(frame_set)
+
+    def _depth_cameras(self) -> list[str]:
+        return sorted(c for c, info in self._infos.items() if info.kind == "depth")
+
+    def _frame_set(self) -> dict[str, DepthFrame] | None:
+        """The newest depth frames that belong together, once per frame set."""
+        frames = {c: f for c, f in self._frames.items() if c in self._depth_cameras()}
+        if not frames:
+            return None
+        newest = max(f.source_stamp_ns for f in frames.values())
+        if newest <= self._last_set_ns:
+            return None
+        tolerance = self._settings.frame_set_tolerance_s * 1e9
+        members = {c: f for c, f in frames.items() if newest - f.source_stamp_ns <= tolerance}
+        missing = set(self._depth_cameras()) - set(members)
+        # A camera whose frame of this set may still be on its way is waited for; one that
+        # has been silent for a while (or never sent) is left out of the set.
+        stale_ns = STALE_CAMERA_S * 1e9
+        waiting = {c for c in missing if c in self._frames
+                   and newest - self._frames[c].source_stamp_ns <= stale_ns}  # fmt: skip
+        if waiting:
+            return None
+        if missing:
+            self._runtime.counters.add("frame_sets_incomplete")
+        self._last_set_ns = newest
+        return members
+
+    def _ready(self, frames: dict[str, DepthFrame]) -> bool:
+        """Whether every camera has a background; captures and saves the missing ones."""
+        for camera, frame in frames.items():
+            if camera in self._backgrounds:
+                continue
+            if self._load_background(camera, frame.depth_mm.shape):
+                continue
+            captured = self._capture.setdefault(camera, [])
+            captured.append(np.array(frame.depth_mm))
+            if len(captured) >= self._settings.background_frames:
+                self._fit_background(camera, captured)
+        ready = all(c in self._backgrounds for c in frames)
+        if ready and self._pipeline is None:
+            self._pipeline = self._build_pipeline()
+        return ready and self._pipeline is not None
+
+    def _background_path(self, camera: str) -> Path:
+        return self._settings.background_dir / self._settings.cell / f"{camera}.npz"
+
+    def _load_background(self, camera: str, shape: tuple[int, int]) -> bool:
+        path = self._background_path(camera)
+        if camera in self._capture or not path.exists():
+            return False
+        try:
+            self._backgrounds[camera] = BackgroundModel.load(path, camera_id=camera, shape=shape)
+        except (ValueError, OSError) as exc:
+            log.warning("cannot use %s (%s): capturing a new background", path, exc)
+            self._capture[camera] = []
+            return False
+        log.info("background of %s loaded from %s", camera, path)
+        return True
+
+    def _fit_background(self, camera: str, frames: list[np.ndarray]) -> None:
+        model = BackgroundModel.fit(frames, camera)
+        path = self._background_path(camera)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+        self._backgrounds[camera] = model
+        del self._capture[camera]
+        log.info("background of %s fitted on %d frames, saved to %s", camera, len(frames), path)
+
+    def _build_pipeline(self) -> PerceptionPipeline:
+        cameras = {
+            c: DepthCamera(
+                c,
+                DepthIntrinsics.from_camera_info(self._infos[c]),
+                np.asarray(self._infos[c].pose_cell_from_camera),
+                self._backgrounds[c],
+            )
+            for c in self._backgrounds
+        }
+        thermal = self._infos.get(self._settings.thermal_camera)
+        return PerceptionPipeline(self._config, cameras, thermal)
+
+    def _robot_state_near(self, stamp_ns: int) -> RobotState | None:
+        states = list(self._states)
+        if not states:
+            return None
+        best = min(states, key=lambda s: abs(s.stamp_ns - stamp_ns))
+        return best if abs(best.stamp_ns - stamp_ns) <= MAX_ROBOT_STATE_GAP_S * 1e9 else None
+
+    def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
+        oldest = min(f.source_stamp_ns for f in frames.values())
+        state = self._robot_state_near(oldest)
+        if state is None:
+            self._runtime.counters.add("frame_sets_without_robot_state")
+            self._throttled.warning("robot", "no robot state near the frames: nothing published")
+            return None
+        thermal = self._thermal
+        heat = None
+        if thermal is not None and abs(thermal.source_stamp_ns - oldest) <= 0.05e9:
+            heat = thermal.temperature_c
+        result = self._pipeline.process(
+            {c: f.depth_mm for c, f in frames.items()},
+            np.asarray(state.link_spheres), np.asarray(state.sphere_link), oldest / 1e9, heat,
+        )  # fmt: skip
+        # The source stamp is the capture of the oldest camera frame used (latency is
+        # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
+        self._humans_pub.put(self._humans_message(result, oldest))
+        self._closest_pub.put(self._closest_message(result, state, oldest))
+        return result
+
+    # -- messages -----------------------------------------------------------------------------
+
+    def _header(self, publisher, source_stamp_ns: int) -> dict:
+        return {"cell": self._settings.cell, "seq": publisher.next_seq(),
+                "stamp_ns": time.time_ns(), "source_stamp_ns": source_stamp_ns}  # fmt: skip
+
+    def _humans_message(self, result: Perception, source: int) -> HumanClusters:
+        points, temps, index = [], [], []
+        for i, cluster in enumerate(result.clusters):
+            keep = _thin(cluster.points, self._settings.message_voxel_m)
+            points.append(cluster.points[keep])
+            temps.append(cluster.temperatures_c[keep])
+            index.append(np.full(len(keep), i, np.int32))
+        return HumanClusters(
+            **self._header(self._humans_pub, source),
+            points=np.vstack(points) if points else np.zeros((0, 3), np.float32),
+            temperatures_c=np.concatenate(temps) if temps else np.zeros(0, np.float32),
+            point_cluster=np.concatenate(index) if index else np.zeros(0, np.int32),
+            ids=tuple(c.cluster_id for c in result.clusters),
+            labels=tuple(c.label for c in result.clusters),
+            confidences=tuple(c.confidence for c in result.clusters),
+        )
+
+    def _closest_message(self, result: Perception, state: RobotState, source: int):
+        header = self._header(self._closest_pub, source)
+        zero3, pair, tracked = np.zeros(3), result.closest, result.tracked
+        if pair is None or tracked is None:
+            # Nobody but the robot in view: `present` is False and the distance means nothing.
+            return ClosestPoints(
+                **header, present=False, human_point=zero3, robot_point=zero3, distance_m=0.0,
+                link_index=-1, cluster_id=-1, human_temperature_c=None, tracked_point=zero3,
+                tracked_velocity=zero3, tracked_covariance=np.eye(6), robot_point_velocity=zero3,
+            )  # fmt: skip
+        base = state.tcp_pose @ np.linalg.inv(self._model.tcp_pose(state.q))
+        model = self._model.with_base_transform(base)
+        v_robot = robot_point_velocity(model, state.q, state.q_dot, pair.link_index,
+                                       pair.robot_point)  # fmt: skip
+        return ClosestPoints(
+            **header, present=True, human_point=pair.human_point, robot_point=pair.robot_point,
+            distance_m=max(0.0, pair.distance_m), link_index=pair.link_index,
+            cluster_id=result.closest_cluster_id, human_temperature_c=result.closest_temperature_c,
+            tracked_point=tracked.position, tracked_velocity=tracked.velocity,
+            tracked_covariance=tracked.covariance, robot_point_velocity=v_robot,
+        )  # fmt: skip
+
+    # -- status -------------------------------------------------------------------------------
+
+    def _status_details(self) -> dict[str, float | int | str | None]:
+        return {
+            "cameras": ",".join(self._depth_cameras()),
+            "backgrounds": ",".join(sorted(self._backgrounds)),
+        }
+
+    def _notes(self) -> tuple[str, ...]:
+        notes = ["no person detector yet: every cluster counts as a person"]
+        for camera, frames in self._capture.items():
+            notes.append(
+                f"capturing the background of {camera} ({len(frames)}/"
+                f"{self._settings.background_frames} frames): keep the cell empty"
+            )
+        if not self._infos:
+            notes.append("no camera info received yet")
+        return tuple(notes)
+
+
+def _thin(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Indices of one point per voxel (the first), for a lighter message."""
+    if len(points) == 0:
+        return np.zeros(0, np.intp)
+    keys_ = np.floor(points / voxel_m).astype(np.int64)
+    _, first = np.unique(keys_, axis=0, return_index=True)
+    return np.sort(first)

@@ -1,0 +1,38 @@
+"""Settings of the sensor fusion service."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+
+from common.settings import ServiceSettings
+
+
+class SensorFusionSettings(ServiceSettings):
+    background_dir: Path = Field(
+        Path("out/background"),
+        description="Folder of the background models ({cell}/{camera}.npz): loaded at start, "
+        "or captured from the first frames and saved there.",
+    )
+    background_frames: int = Field(
+        20, ge=3, description="Frames of the empty cell a new background model is fitted on."
+    )
+    eps_bs_m: float = Field(0.03, gt=0, description="Background subtraction margin eps_bs (m).")
+    voxel_m: float = Field(0.02, gt=0, description="Voxel size of the merged cloud (m).")
+    cluster_tolerance_m: float = Field(
+        0.06, gt=0, description="Euclidean clustering tolerance (connected voxels) (m)."
+    )
+    eps_worker: int = Field(
+        40, ge=1, description="Clusters with more points than this are person candidates."
+    )
+    robot_padding_m: float = Field(
+        0.04, ge=0, description="Padding of the robot's link spheres in the self-filter (m)."
+    )
+    thermal_camera: str = Field("thermal", description="Camera id of the thermal camera.")
+    frame_set_tolerance_s: float = Field(
+        0.02, gt=0, description="Depth frames this close in time form one frame set (s)."
+    )
+    message_voxel_m: float = Field(
+        0.04, gt=0, description="Voxel size of the cluster points published (m)."
+    )
