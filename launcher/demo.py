@@ -218,6 +218,14 @@ def build_summary(observer, statuses, codes, alive, services, duration_s, interr
         if lat.size
         else "no override was applied: the safety FIS is not running"
     )
+    errors = np.abs(np.array(observer.distance_errors_m))
+    summary["perceived_distance_error_m"] = None
+    if errors.size:
+        summary["perceived_distance_error_m"] = {
+            "median": round(float(np.median(errors)), 3),
+            "p95": round(float(np.percentile(errors, 95)), 3),
+            "pairs": int(errors.size),
+        }
     distances = [d for _, d, _ in observer.truth_series if d is not None]
     summary["true_min_distance_m"] = round(min(distances), 3) if distances else None
     summary["reaches_seen"] = sorted({r for _, _, r in observer.truth_series if r >= 0})
@@ -268,6 +276,10 @@ def render_markdown(summary: dict) -> str:
         series = " ".join(f"{t:.0f}s:{k:.2f}" for t, k in robot["k_over_time"])
         lines.append(f"Applied k over time: {series}")
     lines.append(f"True minimum human-robot distance: {summary.get('true_min_distance_m')} m")
+    if summary.get("perceived_distance_error_m"):
+        e = summary["perceived_distance_error_m"]
+        lines.append(f"Perceived vs true distance: |error| median {e['median']} m, "
+                     f"p95 {e['p95']} m over {e['pairs']} frame sets")  # fmt: skip
     lines.append(f"Regions reached into: {summary.get('reaches_seen')}")
     lines.append(f"Exit codes: {summary['exit_codes']}")
     return "\n".join(lines) + "\n"

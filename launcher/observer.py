@@ -12,7 +12,15 @@ import zenoh
 
 from common import keys
 from common.codec import CodecError, decode
-from common.messages import DepthFrame, RobotState, SimTruth, SpeedOverride, ThermalFrame
+from common.messages import (
+    ClosestPoints,
+    DepthFrame,
+    HumanClusters,
+    RobotState,
+    SimTruth,
+    SpeedOverride,
+    ThermalFrame,
+)
 
 
 @dataclass
@@ -65,7 +73,11 @@ class CellObserver:
             session.declare_subscriber(keys.robot_state(cell), self._on_state),
             session.declare_subscriber(keys.truth(cell), self._on_truth),
             session.declare_subscriber(keys.override(cell), self._on_override),
+            session.declare_subscriber(keys.closest(cell), self._on_closest),
+            session.declare_subscriber(keys.humans(cell), self._on_humans),
         ]
+        self._true_distance: dict[int, float] = {}
+        self.distance_errors_m: list[float] = []
 
     def _decode(self, model, sample, stream: str):
         try:
@@ -112,10 +124,29 @@ class CellObserver:
         if truth is None:
             return
         self._record("sim/truth", truth.source_stamp_ns)
+        if truth.min_distance_m is not None:
+            self._true_distance[truth.stamp_ns] = truth.min_distance_m
+            if len(self._true_distance) > 600:  # keep the last 20 s
+                self._true_distance.pop(next(iter(self._true_distance)))
         with self._lock:
             self.truth_series.append(
                 (time.monotonic() - self._start, truth.min_distance_m, truth.reaching_region)
             )
+
+    def _on_closest(self, sample: zenoh.Sample) -> None:
+        closest = self._decode(ClosestPoints, sample, "perception/closest")
+        if closest is None:
+            return
+        self._record("perception/closest", closest.source_stamp_ns)
+        truth = self._true_distance.get(closest.source_stamp_ns)
+        if closest.present and truth is not None:
+            with self._lock:
+                self.distance_errors_m.append(closest.distance_m - truth)
+
+    def _on_humans(self, sample: zenoh.Sample) -> None:
+        humans = self._decode(HumanClusters, sample, "perception/humans")
+        if humans is not None:
+            self._record("perception/humans", humans.source_stamp_ns)
 
     def _on_override(self, sample: zenoh.Sample) -> None:
         override = self._decode(SpeedOverride, sample, "safety/override")
