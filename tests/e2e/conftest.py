@@ -17,7 +17,7 @@ from launcher.health import tcp_alive
 from launcher.supervisor import Credentials, free_port, router_argv, service_argv
 from tests.conftest import REPO, wait_for
 
-IDENTITIES = ("safety_fis", "robot_bridge", "workcell_sim", "observer")
+IDENTITIES = ("safety_fis", "robot_bridge", "workcell_sim", "sensor_fusion", "observer")
 
 
 @dataclass

@@ -11,7 +11,7 @@ import pytest
 
 from common import keys
 from common.codec import decode
-from common.messages import DepthFrame, RobotState, SimTruth, ThermalFrame
+from common.messages import ClosestPoints, DepthFrame, RobotState, SimTruth, ThermalFrame
 from common.runtime import query_status
 from tests.conftest import REPO, wait_for
 
@@ -28,7 +28,9 @@ class Counter:
             session.declare_subscriber(keys.all_thermal(cell), self._frames(ThermalFrame)),
             session.declare_subscriber(keys.robot_state(cell), self._on_state),
             session.declare_subscriber(keys.truth(cell), self._on_truth),
+            session.declare_subscriber(keys.closest(cell), self._on_closest),
         ]
+        self.present_closest = 0
 
     def _frames(self, model):
         def callback(sample) -> None:
@@ -40,6 +42,9 @@ class Counter:
     def _on_state(self, sample) -> None:
         self.states.append(decode(RobotState, sample.payload.to_bytes()))
 
+    def _on_closest(self, sample) -> None:
+        self.present_closest += decode(ClosestPoints, sample.payload.to_bytes()).present
+
     def _on_truth(self, sample) -> None:
         self.truth = decode(SimTruth, sample.payload.to_bytes())
 
@@ -48,14 +53,16 @@ def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     cell = secure_cell
     cell.start_service("robot_bridge")
     cell.start_service("workcell_sim", "--seed", "2")
+    cell.start_service("sensor_fusion", "--background-dir", str(cell.tmp / "background"))
     observer = cell.session("observer")
     counter = Counter(observer, cell.cell)
     wait_for(lambda: all(counter.count[keys.depth(cell.cell, c)] >= 5
                          for c in ("kinect", "realsense")), 60, "depth frames")  # fmt: skip
     wait_for(lambda: counter.count[keys.thermal(cell.cell, "thermal")] >= 5, 10, "thermal")
     wait_for(lambda: counter.truth is not None and len(counter.states) > 50, 10, "truth, state")
+    wait_for(lambda: counter.present_closest > 3, 60, "the worker found by sensor fusion")
     statuses = {s.service: s for s in query_status(observer, cell.cell)}
-    assert {"robot_bridge", "workcell_sim"} <= set(statuses)
+    assert {"robot_bridge", "workcell_sim", "sensor_fusion"} <= set(statuses)
     assert statuses["workcell_sim"].counters["published.depth.kinect"] >= 5
     assert counter.states[-1].applied_k == 0.0, "no override source yet: the robot must stand"
 
@@ -87,5 +94,5 @@ def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     assert max(abs(counter.states[-1].q_dot)) == 0.0
 
     observer.close()
-    for service in ("workcell_sim", "robot_bridge"):
+    for service in ("workcell_sim", "sensor_fusion", "robot_bridge"):
         assert cell.stop(service) == 0, cell.log(service)
