@@ -36,16 +36,21 @@ def closest_pair(
     if len(points) == 0 or len(spheres) == 0:
         return None
     centres, radii = spheres[:, :3], spheres[:, 3]
+    centre_sq = (centres**2).sum(axis=1)
     best = (np.inf, -1, -1)
     for start in range(0, len(points), _BLOCK):
         block = points[start : start + _BLOCK]
-        gaps = np.linalg.norm(block[:, None, :] - centres[None, :, :], axis=2) - radii
+        # |p - c|^2 expanded: one matrix product instead of a (P, N, 3) difference array.
+        squared = (block**2).sum(axis=1)[:, None] - 2.0 * (block @ centres.T) + centre_sq
+        gaps = np.sqrt(np.maximum(squared, 0.0)) - radii
         flat = int(np.argmin(gaps))
         i, j = divmod(flat, len(spheres))
         if gaps[i, j] < best[0]:
             best = (float(gaps[i, j]), start + i, j)
-    distance, i, j = best
+    _, i, j = best
     human = points[i]
+    # The winner's distance exactly, free of the expansion's rounding.
+    distance = float(np.linalg.norm(human - centres[j]) - radii[j])
     direction = human - centres[j]
     norm = float(np.linalg.norm(direction))
     # A point at a sphere's centre has no direction to it: any surface point is as close.
