@@ -4,6 +4,8 @@ Consumes depth frames and camera info of every depth camera, the thermal frames 
 robot state; produces hrc/{cell}/perception/humans and hrc/{cell}/perception/closest. At the
 first start it fits a background model per camera on the first --background-frames frames
 (keep the cell empty) and saves it under --background-dir; later starts load it.
+
+    python -m services.sensor_fusion train-detector --help   # (re)train the person detector
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from common.signals import exit_cleanly_on_signals
 
 exit_cleanly_on_signals()
 
+import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
 from common.runtime import run_service  # noqa: E402
@@ -21,8 +24,13 @@ from services.sensor_fusion.settings import SensorFusionSettings  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "train-detector":
+        from services.sensor_fusion.train_detector import main as train
+
+        return train(args[1:])
     settings = load_settings(
-        SensorFusionSettings, argv, "python -m services.sensor_fusion", __doc__ or ""
+        SensorFusionSettings, args, "python -m services.sensor_fusion", __doc__ or ""
     )
     return run_service(SERVICE, settings, SensorFusion)
 

@@ -7,8 +7,9 @@ closest human-robot pair, raw and Kalman-tracked) for every frame set.
 
 Fails towards a stopped robot: until every depth camera has a background model nothing is
 published (the safety FIS then times out and stops the robot), and a frame set without a
-robot state close to it in time publishes no closest pair either. A cluster the detector has
-not shown to be something else is a person.
+robot state close to it in time publishes no closest pair either. The person detector runs
+in its own thread on the newest frame set and only leaves verdicts; a cluster it has not
+recently shown to be something else is a person.
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ from common.messages import (
 )
 from common.robot_model import sia5d
 from common.runtime import ServiceRuntime, ThrottledLog
+from services.sensor_fusion.person_check import (
+    DEFAULT_WEIGHTS,
+    CheckJob,
+    PersonCheck,
+    PersonCheckWorker,
+)
 from services.sensor_fusion.pipeline import (
     DepthCamera,
     Perception,
@@ -42,6 +49,7 @@ from services.sensor_fusion.pipeline import (
 from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
 from services.sensor_fusion.settings import SensorFusionSettings
 from services.sensor_fusion.tracking import robot_point_velocity
+from services.sensor_fusion.validation import VerdictBook
 
 log = logging.getLogger(__name__)
 SERVICE = "sensor_fusion"
@@ -69,6 +77,8 @@ class SensorFusion:
         self._last_set_ns = -1
         self._arrived = threading.Event()
         self._model = sia5d()
+        self._person_check: PersonCheckWorker | None = None
+        self._detector_note = "person detector starts with the first frame set"
         cell = settings.cell
         runtime.subscribe(keys.all_camera_info(cell), CameraInfo, "camera_info", self._on_info)
         runtime.subscribe(keys.all_depth(cell), DepthFrame, "depth", self._on_depth)
@@ -107,15 +117,19 @@ class SensorFusion:
 
     def run(self) -> None:
         stop = self._runtime.stop_event
-        while not stop.is_set():
-            if not self._arrived.wait(0.1):
-                continue
-            self._arrived.clear()
-            try:
-                self.step()
-            except Exception:
-                self._runtime.counters.add("step_errors")
-                self._throttled.warning("step", "error processing a frame set", exc_info=True)
+        try:
+            while not stop.is_set():
+                if not self._arrived.wait(0.1):
+                    continue
+                self._arrived.clear()
+                try:
+                    self.step()
+                except Exception:
+                    self._runtime.counters.add("step_errors")
+                    self._throttled.warning("step", "error processing a frame set", exc_info=True)
+        finally:
+            if self._person_check is not None:
+                self._person_check.close()
 
     def step(self) -> Perception | None:
         frame_set = self._frame_set()
@@ -204,7 +218,26 @@ class SensorFusion:
             for c in self._backgrounds
         }
         thermal = self._infos.get(self._settings.thermal_camera)
-        return PerceptionPipeline(self._config, cameras, thermal)
+        verdicts = VerdictBook()
+        self._start_person_check(thermal, verdicts)
+        return PerceptionPipeline(self._config, cameras, thermal, verdicts)
+
+    def _start_person_check(self, thermal: CameraInfo | None, verdicts: VerdictBook) -> None:
+        weights = self._settings.detector_weights or DEFAULT_WEIGHTS
+        if not self._settings.detector:
+            self._detector_note = "person detector off: every cluster counts as a person"
+        elif thermal is None or thermal.mounted_with not in self._infos:
+            self._detector_note = "no thermal camera beside a depth camera: no person detector"
+        elif not weights.exists():
+            self._detector_note = f"no detector weights at {weights}: every cluster is a person"
+        else:
+            depth_camera = self._infos[thermal.mounted_with]
+            check = PersonCheck(weights, depth_camera, thermal, verdicts)
+            self._person_check = PersonCheckWorker(check)
+            self._detector_note = ""
+            log.info("person detector running on %s + %s", thermal.camera, depth_camera.camera)
+            return
+        log.warning("%s", self._detector_note)
 
     def _robot_state_near(self, stamp_ns: int) -> RobotState | None:
         states = list(self._states)
@@ -232,7 +265,18 @@ class SensorFusion:
         # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
         self._humans_pub.put(self._humans_message(result, oldest))
         self._closest_pub.put(self._closest_message(result, state, oldest))
+        self._submit_person_check(result, frames, heat, oldest)
         return result
+
+    def _submit_person_check(self, result: Perception, frames, heat, stamp_ns: int) -> None:
+        thermal = self._infos.get(self._settings.thermal_camera)
+        if self._person_check is None or heat is None or not result.clusters:
+            return
+        depth = frames.get(thermal.mounted_with)
+        if depth is None:
+            return
+        clusters = {c.cluster_id: c.points for c in result.clusters}
+        self._person_check.submit(CheckJob(stamp_ns / 1e9, heat, depth.depth_mm, clusters))
 
     # -- messages -----------------------------------------------------------------------------
 
@@ -282,13 +326,15 @@ class SensorFusion:
     # -- status -------------------------------------------------------------------------------
 
     def _status_details(self) -> dict[str, float | int | str | None]:
+        check = self._person_check
         return {
             "cameras": ",".join(self._depth_cameras()),
             "backgrounds": ",".join(sorted(self._backgrounds)),
+            "detector_frames_checked": None if check is None else check.checked,
         }
 
     def _notes(self) -> tuple[str, ...]:
-        notes = ["no person detector yet: every cluster counts as a person"]
+        notes = [self._detector_note] if self._detector_note else []
         for camera, frames in self._capture.items():
             notes.append(
                 f"capturing the background of {camera} ({len(frames)}/"

@@ -36,3 +36,11 @@ class SensorFusionSettings(ServiceSettings):
     message_voxel_m: float = Field(
         0.04, gt=0, description="Voxel size of the cluster points published (m)."
     )
+    detector: bool = Field(
+        True, description="Run the person detector (asynchronously) to label clusters."
+    )
+    detector_weights: Path | None = Field(
+        None,
+        description="Weights of the DT-CNN person detector (default: the shipped ones in "
+        "services/sensor_fusion/weights/dt_cnn.pt).",
+    )

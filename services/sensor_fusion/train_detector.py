@@ -310,7 +310,12 @@ def report(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m services.sensor_fusion train-detector",
+        description=__doc__.splitlines()[0],
+        epilog="The shipped weights (weights/dt_cnn.pt) came from: --variant dt --frames 400 "
+        "--epochs 15 --seed 1 --eval-frames 150.",
+    )
     parser.add_argument("--variant", choices=sorted(VARIANT_CHANNELS), default="dt")
     parser.add_argument("--frames", type=int, default=300, help="training frames")
     parser.add_argument("--eval-frames", type=int, default=100, help="held-out frames (0: none)")

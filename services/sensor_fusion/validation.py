@@ -13,6 +13,7 @@ verdict is only trusted while it is recent.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Literal
 
@@ -65,17 +66,21 @@ class VerdictBook:
         self._threshold = threshold
         self._max_age_s = max_age_s
         self._verdicts: dict[int, _Verdict] = {}
+        # The detector thread records while the frame loop reads and forgets.
+        self._lock = threading.Lock()
 
     def record(self, cluster_id: int, fraction: float | None, time_s: float) -> None:
         """A detector result for a cluster; a cluster the camera did not see gets none."""
         if fraction is None:
             return
         label: Label = "person" if fraction >= self._threshold else "not_person"
-        self._verdicts[cluster_id] = _Verdict(label, fraction, time_s)
+        with self._lock:
+            self._verdicts[cluster_id] = _Verdict(label, fraction, time_s)
 
     def label(self, cluster_id: int, now_s: float) -> tuple[Label, float]:
         """(label, share in person boxes); without a recent verdict, 'unverified' (a person)."""
-        verdict = self._verdicts.get(cluster_id)
+        with self._lock:
+            verdict = self._verdicts.get(cluster_id)
         if verdict is None or now_s - verdict.time_s > self._max_age_s:
             return "unverified", 0.0
         return verdict.label, verdict.confidence
@@ -85,5 +90,6 @@ class VerdictBook:
 
     def forget(self, live_ids: set[int]) -> None:
         """Drop the verdicts of clusters the tracker has retired."""
-        for cluster_id in set(self._verdicts) - live_ids:
-            del self._verdicts[cluster_id]
+        with self._lock:
+            for cluster_id in set(self._verdicts) - live_ids:
+                del self._verdicts[cluster_id]

@@ -11,6 +11,7 @@ from common.messages import ClosestPoints, HumanClusters, SimTruth
 from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
+from services.sensor_fusion.person_check import DEFAULT_WEIGHTS
 from services.sensor_fusion.service import SensorFusion
 from services.sensor_fusion.settings import SensorFusionSettings
 from services.workcell_sim.service import WorkcellSim
@@ -65,6 +66,9 @@ def test_people_found_and_the_closest_pair_matches_the_truth(isolated_session, t
         # Once the worker has walked in to the table, the thermal camera sees them: warm points.
         wait_for(lambda: any(np.nanmax(h.temperatures_c, initial=0) > 33 for h in humans if h.ids),
                  30, "skin temperatures on the worker's points")  # fmt: skip
+        if DEFAULT_WEIGHTS.exists():
+            # The detector, in its own thread, confirms the worker is a person.
+            wait_for(lambda: any("person" in h.labels for h in humans), 30, "a verdict")
         status = runtimes["sensor_fusion"].status()
         assert status.counters.get("published.closest", 0) >= 10
     finally:

@@ -1,0 +1,69 @@
+"""The detector's verdicts on simulated frames: the mannequin is not a person, the worker is."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from common.robot_model import sia5d
+from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
+from services.sensor_fusion.pipeline import DepthCamera, PerceptionConfig, PerceptionPipeline
+from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
+from services.sensor_fusion.validation import VerdictBook
+from services.workcell_sim.motion import ProceduralEpisodes
+from services.workcell_sim.scene import default_layout
+from services.workcell_sim.world import RobotGeometry, Workcell
+
+pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no detector weights")
+
+
+def _pinhole(spec):
+    k = spec.intrinsics
+    return SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy,
+                           pose_cell_from_camera=spec.pose_cell_from_camera)  # fmt: skip
+
+
+def test_mannequin_brought_in_is_not_a_person_once_checked():
+    model = sia5d()
+    q = np.zeros(7)
+    centres, radii, links = model.link_spheres(q)
+    spheres = np.column_stack([centres, radii])
+    robot = RobotGeometry(spheres, model.link_transforms(q)[1:, :3, 3])
+    # The background is taken before the mannequin and the coat rack were brought in.
+    empty = Workcell(None, seed=21, decoys=False)
+    frames = [empty.step(i / 30, robot) for i in range(12)]
+    rig = {s.camera_id: s for s in empty.rig}
+    cameras = {
+        c: DepthCamera(c, DepthIntrinsics(**{k: getattr(rig[c].intrinsics, k) for k in
+                       ("width", "height", "fx", "fy", "cx", "cy")}),
+                       rig[c].pose_cell_from_camera,
+                       BackgroundModel.fit([f.depth_mm[c] for f in frames], c))
+        for c in ("kinect", "realsense")
+    }  # fmt: skip
+    verdicts = VerdictBook()
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, _pinhole(rig["thermal"]), verdicts)
+    check = PersonCheck(DEFAULT_WEIGHTS, _pinhole(rig["kinect"]), _pinhole(rig["thermal"]),
+                        verdicts)  # fmt: skip
+    cell = Workcell(ProceduralEpisodes(4), seed=22, decoys=True)
+    t = 12.0
+    frame_set = cell.step(t, robot)
+    first = pipeline.process(frame_set.depth_mm, spheres, links, t)
+    layout = default_layout()
+
+    def nearest(result, xy):
+        return min(result.clusters,
+                   key=lambda c: np.linalg.norm(c.points[:, :2].mean(axis=0) - xy))  # fmt: skip
+
+    mannequin = nearest(first, np.array(layout.mannequin_xy))
+    worker = nearest(first, frame_set.truth.keypoints[0, :2])
+    assert mannequin.cluster_id != worker.cluster_id
+    assert mannequin.label == "unverified", "before any verdict a cluster is a person"
+    check.run(CheckJob(t, frame_set.temperature_c["thermal"], frame_set.depth_mm["kinect"],
+                       {c.cluster_id: c.points for c in first.clusters}))  # fmt: skip
+    frame_set = cell.step(t + 1 / 30, robot)
+    later = pipeline.process(frame_set.depth_mm, spheres, links, t + 1 / 30)
+    labels = {c.cluster_id: c.label for c in later.clusters}
+    assert labels[mannequin.cluster_id] == "not_person"
+    assert labels[worker.cluster_id] == "person"
+    # The closest pair is the worker's, never the mannequin's.
+    assert later.closest_cluster_id == worker.cluster_id
