@@ -78,6 +78,7 @@ class SensorFusion:
         self._arrived = threading.Event()
         self._model = sia5d()
         self._person_check: PersonCheckWorker | None = None
+        self._last_check_ns = -(1 << 62)
         self._detector_note = "person detector starts with the first frame set"
         cell = settings.cell
         runtime.subscribe(keys.all_camera_info(cell), CameraInfo, "camera_info", self._on_info)
@@ -272,6 +273,9 @@ class SensorFusion:
         thermal = self._infos.get(self._settings.thermal_camera)
         if self._person_check is None or heat is None or not result.clusters:
             return
+        if stamp_ns - self._last_check_ns < self._settings.detector_interval_s * 1e9:
+            return
+        self._last_check_ns = stamp_ns
         depth = frames.get(thermal.mounted_with)
         if depth is None:
             return

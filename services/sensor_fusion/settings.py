@@ -44,3 +44,9 @@ class SensorFusionSettings(ServiceSettings):
         description="Weights of the DT-CNN person detector (default: the shipped ones in "
         "services/sensor_fusion/weights/dt_cnn.pt).",
     )
+    detector_interval_s: float = Field(
+        0.5,
+        ge=0,
+        description="Check at most one frame set per interval (s): verdicts last 2 s, and on a "
+        "small machine the detector would otherwise compete with the safety path.",
+    )
