@@ -80,7 +80,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         acl = "on" if "access_control" in config else "off"
         log.info("router listening on %s (access control %s)", settings.listen, acl)
-        stop.wait()
+        # Wake up now and then: a signal may be delivered to one of zenoh's threads, and
+        # Python runs its handler only when the main thread executes again.
+        while not stop.wait(0.2):
+            pass
         token.undeclare()
     log.info("router stopped")
     ignore_signals_while_exiting()
