@@ -19,7 +19,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -27,6 +26,7 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.robot_model import sia5d  # noqa: E402
+from services.sensor_fusion.detector_data import pinhole  # noqa: E402
 from services.sensor_fusion.pipeline import (  # noqa: E402
     DepthCamera,
     PerceptionConfig,
@@ -51,9 +51,7 @@ def build(seed: int):
     for spec in empty.rig:
         k = spec.intrinsics
         if spec.kind == "thermal":
-            thermal = SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy,
-                                      cx=k.cx, cy=k.cy,
-                                      pose_cell_from_camera=spec.pose_cell_from_camera)  # fmt: skip
+            thermal = pinhole(spec)
             continue
         background = BackgroundModel.fit([f.depth_mm[spec.camera_id] for f in frames],
                                          spec.camera_id)  # fmt: skip

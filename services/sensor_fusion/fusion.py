@@ -21,17 +21,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import minimum_filter
 
+from services.sensor_fusion.segmentation import Intrinsics
+
 THERMAL_WINDOW_C = (30.0, 40.0)
 DEPTH_WINDOW_M = (0.5, 6.0)
 
 
-class Pinhole(Protocol):
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+class Pinhole(Intrinsics, Protocol):
+    """Intrinsics and the camera's pose in the cell frame, as a `CameraInfo` carries them."""
+
     pose_cell_from_camera: NDArray[np.float64]
 
 

@@ -47,7 +47,9 @@ U16 = NDArray[np.uint16]
 BoolArray = NDArray[np.bool_]
 
 
-class _IntrinsicsLike(Protocol):
+class Intrinsics(Protocol):
+    """The six pinhole fields of a `CameraInfo` (or of any camera description)."""
+
     width: int
     height: int
     fx: float
@@ -72,7 +74,7 @@ class DepthIntrinsics:
             raise ValueError("DepthIntrinsics: sizes and focal lengths must be positive")
 
     @classmethod
-    def from_camera_info(cls, info: _IntrinsicsLike) -> DepthIntrinsics:
+    def from_camera_info(cls, info: Intrinsics) -> DepthIntrinsics:
         """From a `CameraInfo` message (or any object with the same six fields)."""
         return cls(
             int(info.width), int(info.height),

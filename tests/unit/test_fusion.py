@@ -5,6 +5,7 @@ import pytest
 
 from common.geometry import look_at
 from common.robot_model import sia5d
+from services.sensor_fusion.detector_data import pinhole
 from services.sensor_fusion.fusion import (
     depth_points_cell,
     register_depth_to_thermal,
@@ -19,12 +20,6 @@ def _camera(eye, target, width=80, height=60, f=60.0):
     centre = ((width - 1) / 2, (height - 1) / 2)
     return SimpleNamespace(width=width, height=height, fx=f, fy=f, cx=centre[0], cy=centre[1],
                            pose_cell_from_camera=look_at(eye, target))  # fmt: skip
-
-
-def _pinhole(spec):
-    k = spec.intrinsics
-    return SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy,
-                           pose_cell_from_camera=spec.pose_cell_from_camera)  # fmt: skip
 
 
 def test_rgb_ma_windows():
@@ -60,7 +55,7 @@ def test_thermal_point_cloud_of_a_simulated_worker():
     frames = cell.step(10.0, robot)
     assert frames.truth.worker_present
     rig = {c.camera_id: c for c in cell.rig}
-    thermal, kinect = _pinhole(rig["thermal"]), _pinhole(rig["kinect"])
+    thermal, kinect = pinhole(rig["thermal"]), pinhole(rig["kinect"])
     heat = frames.temperature_c["thermal"]
     registered = register_depth_to_thermal(frames.depth_mm["kinect"], kinect, thermal)
     assert (registered > 0).mean() > 0.5

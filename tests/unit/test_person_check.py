@@ -1,11 +1,10 @@
 """The detector's verdicts on simulated frames: the mannequin is not a person, the worker is."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
 from common.robot_model import sia5d
+from services.sensor_fusion.detector_data import pinhole
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
 from services.sensor_fusion.pipeline import DepthCamera, PerceptionConfig, PerceptionPipeline
 from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
@@ -15,12 +14,6 @@ from services.workcell_sim.scene import default_layout
 from services.workcell_sim.world import RobotGeometry, Workcell
 
 pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="no detector weights")
-
-
-def _pinhole(spec):
-    k = spec.intrinsics
-    return SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy,
-                           pose_cell_from_camera=spec.pose_cell_from_camera)  # fmt: skip
 
 
 def test_mannequin_brought_in_is_not_a_person_once_checked():
@@ -41,8 +34,8 @@ def test_mannequin_brought_in_is_not_a_person_once_checked():
         for c in ("kinect", "realsense")
     }  # fmt: skip
     verdicts = VerdictBook()
-    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, _pinhole(rig["thermal"]), verdicts)
-    check = PersonCheck(DEFAULT_WEIGHTS, _pinhole(rig["kinect"]), _pinhole(rig["thermal"]),
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, pinhole(rig["thermal"]), verdicts)
+    check = PersonCheck(DEFAULT_WEIGHTS, pinhole(rig["kinect"]), pinhole(rig["thermal"]),
                         verdicts)  # fmt: skip
     cell = Workcell(ProceduralEpisodes(4), seed=22, decoys=True)
     t = 12.0

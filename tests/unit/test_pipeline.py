@@ -1,11 +1,10 @@
 """The perception pipeline on simulated frames against the simulator's ground truth."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
 from common.robot_model import sia5d
+from services.sensor_fusion.detector_data import pinhole
 from services.sensor_fusion.pipeline import DepthCamera, PerceptionConfig, PerceptionPipeline
 from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
 from services.sensor_fusion.validation import VerdictBook
@@ -37,11 +36,7 @@ def setup():
             spec.camera_id, DepthIntrinsics(k.width, k.height, k.fx, k.fy, k.cx, k.cy),
             spec.pose_cell_from_camera, background,
         )  # fmt: skip
-    thermal_spec = next(s for s in empty.rig if s.kind == "thermal")
-    k = thermal_spec.intrinsics
-    pose = thermal_spec.pose_cell_from_camera
-    thermal = SimpleNamespace(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx,
-                              cy=k.cy, pose_cell_from_camera=pose)  # fmt: skip
+    thermal = pinhole(next(s for s in empty.rig if s.kind == "thermal"))
     return cameras, thermal, geometry, spheres, links
 
 
