@@ -16,6 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
+	$(BIN)/python -m services.predictor default-model --if-missing
 	$(BIN)/python -m launcher demo
 
 test: $(STAMP)

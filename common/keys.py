@@ -84,6 +84,11 @@ def truth(cell: str) -> str:
     return f"{ROOT}/{_chunk('cell', cell)}/sim/truth"
 
 
+def reach_start(cell: str) -> str:
+    """The worker's start mark of a reach (the simulator's worker marks its own)."""
+    return f"{ROOT}/{_chunk('cell', cell)}/sim/reach_start"
+
+
 def sim_clock(cell: str) -> str:
     """Lockstep tick of the simulator: the robot bridge advances its clock on it."""
     return f"{ROOT}/{_chunk('cell', cell)}/sim/clock"

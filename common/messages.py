@@ -224,6 +224,14 @@ class SimTruth(Message):
     motion_source: str
 
 
+class ReachStart(Message):
+    """`sim/reach_start`: a reach into `region` starts now (`source_stamp_ns`), as the worker
+    marks it for the semi-automatic training data; `hand` moves."""
+
+    region: Annotated[int, Field(ge=-1)]
+    hand: Literal["left", "right"] | None = None
+
+
 class SimClock(Message):
     """`sim/clock`: the lockstep tick; the robot bridge advances to `sim_time_ns` on it."""
 
@@ -258,6 +266,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ClosestPoints,
     RegionPrediction,
     NextPartPrediction,
+    ReachStart,
     SpeedOverride,
     SimTruth,
     SimClock,

@@ -58,6 +58,8 @@ def _split_commas(value: Any) -> Any:
 # A list given as "a,b,c" on the command line or in an HRC_* variable (not as JSON).
 CommaList = Annotated[list[str], NoDecode, BeforeValidator(_split_commas)]
 EndpointList = CommaList
+# A point "x,y,z" (metres), the same way.
+CommaVector3 = Annotated[tuple[float, float, float], NoDecode, BeforeValidator(_split_commas)]
 
 
 class ServiceSettings(BaseSettings):

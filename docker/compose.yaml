@@ -112,8 +112,31 @@ services:
       retries: 3
       start_period: 10s
 
+  predictor:
+    <<: *service
+    # Without a model it runs and says so in its status. Make one into the volume with
+    #   docker compose run --rm predictor services.predictor default-model \
+    #     --out /data/models/region_model.npz
+    command: ["services.predictor", "--cell", "${HRC_CELL:-cell1}",
+              "--connect", "tcp/router:7447", "--mode", "client",
+              "--model", "/data/models/region_model.npz"]
+    environment:
+      HRC_USER: predictor
+      HRC_PASSWORD_FILE: /run/secrets/predictor_password
+    secrets: [predictor_password]
+    volumes:
+      - models:/data/models
+    healthcheck:
+      test: ["CMD", "python", "-m", "launcher", "health", "--service", "predictor",
+             "--cell", "${HRC_CELL:-cell1}", "--connect", "tcp/router:7447"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 15s
+
 volumes:
   background:
+  models:
 
 secrets:
   credentials:
@@ -126,3 +149,5 @@ secrets:
     file: ./secrets/sensor_fusion.password
   safety_fis_password:
     file: ./secrets/safety_fis.password
+  predictor_password:
+    file: ./secrets/predictor.password

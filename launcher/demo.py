@@ -229,7 +229,19 @@ def build_summary(observer, statuses, codes, alive, services, duration_s, interr
     distances = [d for _, d, _ in observer.truth_series if d is not None]
     summary["true_min_distance_m"] = round(min(distances), 3) if distances else None
     summary["reaches_seen"] = sorted({r for _, _, r in observer.truth_series if r >= 0})
+    summary["predictor"] = _predictor_summary(observer, statuses)
     return summary
+
+
+def _predictor_summary(observer: CellObserver, statuses) -> dict:
+    notes = [n for s in statuses if s.service == "predictor" for n in s.notes]
+    hits = observer.prediction_hits
+    return {
+        "predictions": stream.count if (stream := observer.streams.get("prediction/region")) else 0,
+        "frames_during_reaches": len(hits),
+        "right_during_reaches": round(float(np.mean(hits)), 3) if hits else None,
+        "notes": notes,
+    }
 
 
 def _per_second(series: list[tuple[float, float, int, str]]) -> list[list[float]]:
@@ -281,6 +293,14 @@ def render_markdown(summary: dict) -> str:
         lines.append(f"Perceived vs true distance: |error| median {e['median']} m, "
                      f"p95 {e['p95']} m over {e['pairs']} frame sets")  # fmt: skip
     lines.append(f"Regions reached into: {summary.get('reaches_seen')}")
+    predictor = summary.get("predictor")
+    if predictor:
+        lines.append(
+            f"Region predictions: {predictor['predictions']}; during true reaches "
+            f"{predictor['frames_during_reaches']} frames, "
+            f"right {predictor['right_during_reaches']}"
+        )
+        lines += [f"  predictor: {note}" for note in predictor["notes"]]
     lines.append(f"Exit codes: {summary['exit_codes']}")
     return "\n".join(lines) + "\n"
 

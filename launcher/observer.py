@@ -16,6 +16,7 @@ from common.messages import (
     ClosestPoints,
     DepthFrame,
     HumanClusters,
+    RegionPrediction,
     RobotState,
     SimTruth,
     SpeedOverride,
@@ -75,7 +76,10 @@ class CellObserver:
             session.declare_subscriber(keys.override(cell), self._on_override),
             session.declare_subscriber(keys.closest(cell), self._on_closest),
             session.declare_subscriber(keys.humans(cell), self._on_humans),
+            session.declare_subscriber(keys.region_prediction(cell), self._on_prediction),
         ]
+        self._true_region: dict[int, int] = {}
+        self.prediction_hits: list[bool] = []  # during true reaches: predicted region right
         self._true_distance: dict[int, float] = {}
         self.distance_errors_m: list[float] = []
 
@@ -124,6 +128,9 @@ class CellObserver:
         if truth is None:
             return
         self._record("sim/truth", truth.source_stamp_ns)
+        self._true_region[truth.stamp_ns] = truth.reaching_region
+        if len(self._true_region) > 600:
+            self._true_region.pop(next(iter(self._true_region)))
         if truth.min_distance_m is not None:
             self._true_distance[truth.stamp_ns] = truth.min_distance_m
             if len(self._true_distance) > 600:  # keep the last 20 s
@@ -147,6 +154,16 @@ class CellObserver:
         humans = self._decode(HumanClusters, sample, "perception/humans")
         if humans is not None:
             self._record("perception/humans", humans.source_stamp_ns)
+
+    def _on_prediction(self, sample: zenoh.Sample) -> None:
+        prediction = self._decode(RegionPrediction, sample, "prediction/region")
+        if prediction is None:
+            return
+        self._record("prediction/region", prediction.source_stamp_ns)
+        region = self._true_region.get(prediction.source_stamp_ns, -1)
+        if region >= 0:
+            with self._lock:
+                self.prediction_hits.append(prediction.region == region)
 
     def _on_override(self, sample: zenoh.Sample) -> None:
         override = self._decode(SpeedOverride, sample, "safety/override")

@@ -124,6 +124,7 @@ def all_samples() -> list[m.Message]:
             motion_source="procedural",
         ),
         m.SimClock(**HEADER, step=3, sim_time_ns=100_000_000),
+        m.ReachStart(**HEADER, region=4, hand="right"),
         m.ServiceStatus(
             **HEADER,
             service="robot_bridge",

@@ -20,6 +20,7 @@ from common.codec import encode
 from common.messages import (
     CameraInfo,
     DepthFrame,
+    ReachStart,
     RobotState,
     SimClock,
     SimTruth,
@@ -87,6 +88,10 @@ class WorkcellSim:
             if c.kind == "thermal"
         }
         self._truth_pub = runtime.publisher(keys.truth(cell), "truth")
+        # The simulated worker marks the start of each reach, as a real one would press a
+        # button while recording training data for the predictor.
+        self._reach_start_pub = runtime.publisher(keys.reach_start(cell), "reach_start")
+        self._marked_start_s: float | None = None
         self._robot = runtime.latest(keys.robot_state(cell), RobotState, "robot_state")
         self._infos = self._camera_infos(cameras)
         for info in self._infos.values():
@@ -159,6 +164,18 @@ class WorkcellSim:
             pub.put(ThermalFrame(**header, seq=pub.next_seq(), camera=camera,
                                  temperature_c=temperature))  # fmt: skip
         self._truth_pub.put(self._truth_message(frames, t_s, header))
+        self._mark_reach_start(frames, t_s, header)
+
+    def _mark_reach_start(self, frames: FrameSet, t_s: float, header: dict) -> None:
+        start_s = frames.truth.reach_start_s
+        if start_s is None or start_s == self._marked_start_s:
+            return
+        self._marked_start_s = start_s
+        start_ns = _clamp(header["stamp_ns"] + round((start_s - t_s) * 1e9))
+        self._reach_start_pub.put(ReachStart(
+            **{**header, "source_stamp_ns": start_ns}, seq=self._reach_start_pub.next_seq(),
+            region=frames.truth.reaching_region, hand=frames.truth.reaching_hand,
+        ))  # fmt: skip
 
     def _truth_message(self, frames: FrameSet, t_s: float, header: dict) -> SimTruth:
         truth = frames.truth

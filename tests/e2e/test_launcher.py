@@ -68,7 +68,7 @@ def test_demo_runs_writes_its_summary_and_stops_on_ctrl_c(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True
     assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
-    assert "Demo summary" in text and "Not built yet: predictor" in text
+    assert "Demo summary" in text and "Not built yet" not in text and "Region predictions" in text
     wait_for(lambda: _processes_of_group(demo.pid) == [], 10, "every process gone")
 
 
@@ -83,6 +83,7 @@ def test_short_demo_end_to_end(tmp_path):
         "workcell_sim",
         "sensor_fusion",
         "safety_fis",
+        "predictor",
     }
     streams = summary["received_by_observer"]
     assert streams["hrc/cell1/sensors/kinect/depth"]["received"] > 30

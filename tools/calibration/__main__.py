@@ -28,7 +28,7 @@ from tools.calibration.procedures import (
     calibrate_depth_to_robot,
     calibrate_depth_to_thermal,
 )
-from tools.detector.data import print_progress
+from tools.progress import print_progress
 
 
 def _parser() -> argparse.ArgumentParser:

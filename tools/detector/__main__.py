@@ -19,8 +19,9 @@ import numpy as np
 import torch
 
 from services.sensor_fusion.detector import save_weights
-from tools.detector.data import VARIANT_CHANNELS, generate, print_progress
+from tools.detector.data import VARIANT_CHANNELS, generate
 from tools.detector.train import NAMES, Metrics, default_weights_path, evaluate, report, train
+from tools.progress import print_progress
 
 SHIPPED = "--variant dt --frames 400 --epochs 15 --seed 1 --eval-frames 150"
 

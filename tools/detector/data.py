@@ -16,7 +16,6 @@ with no worker at all (`Workcell(None, ...)`). Produces a `DetectorDataset`:
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -137,14 +136,3 @@ def generate(
         if progress is not None:
             progress(i + 1, frames)
     return DetectorDataset(images, boxes, head_uv, present)
-
-
-def print_progress(done: int, total: int, label: str = "frames") -> None:
-    """A one-line text progress bar on stderr."""
-    if done % max(total // 50, 1) and done != total:
-        return
-    filled = int(30 * done / max(total, 1))
-    sys.stderr.write(f"\r{label} [{'#' * filled}{'.' * (30 - filled)}] {done}/{total}")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()

@@ -43,12 +43,8 @@ from services.sensor_fusion.detector import (
 )
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS
 from services.sensor_fusion.validation import PersonBox
-from tools.detector.data import (
-    VARIANT_CHANNELS,
-    DetectorDataset,
-    generate,
-    print_progress,
-)
+from tools.detector.data import VARIANT_CHANNELS, DetectorDataset, generate
+from tools.progress import print_progress
 
 WEIGHTS_DIR = DEFAULT_WEIGHTS.parent
 NAMES = {"d": "D-CNN", "t": "T-CNN", "dt": "DT-CNN"}

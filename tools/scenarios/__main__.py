@@ -18,8 +18,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from tools.progress import print_progress
 from tools.scenarios.closed_loop import ScenarioConfig
-from tools.scenarios.report import print_progress, run_many, summarise, write_report
+from tools.scenarios.report import run_many, summarise, write_report
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -47,7 +48,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    results = run_many(seeds, modes, config, jobs=args.jobs, progress=print_progress)
+    results = run_many(
+        seeds,
+        modes,
+        config,
+        jobs=args.jobs,
+        progress=lambda d, t: print_progress(d, t, "scenarios"),
+    )
     summary = summarise(results, config)
     write_report(results, summary, args.out)
     print((args.out / "report.md").read_text())

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
@@ -227,11 +226,3 @@ def _plot_stop_zones(runs: tuple[ScenarioResult, ScenarioResult], path: Path) ->
     figure.tight_layout()
     figure.savefig(path, dpi=100)
     plt.close(figure)
-
-
-def print_progress(done: int, total: int) -> None:
-    filled = int(30 * done / max(total, 1))
-    sys.stderr.write(f"\rscenarios [{'#' * filled}{'.' * (30 - filled)}] {done}/{total}")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()

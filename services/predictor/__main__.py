@@ -1,0 +1,308 @@
+"""python -m services.predictor: predicts which parts box the worker's hand is reaching for.
+
+Consumes hrc/{cell}/perception/humans and hrc/{cell}/robot/state; produces
+hrc/{cell}/prediction/region: the probability of every region (-1: no region), the most
+probable one and the predicted region closest to the robot (F-PREMO eq. 2). Without a usable
+--model it says so in its status and publishes nothing.
+
+Offline commands (each has --help):
+    record         record a training session from the bus (clusters and start marks)
+    train          recordings -> dataset (semi-automatic labels) -> model, with a summary
+    evaluate       accuracy against the progress of the reach, time per stage, trees:
+                   on UE ADL motion capture (--ue-adl) or procedural simulated reaches
+    default-model  the model for the default simulated cell (make demo runs it if missing)
+"""
+
+from __future__ import annotations
+
+from common.signals import exit_cleanly_on_signals
+
+exit_cleanly_on_signals()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from common.runtime import configure_logging, run_service  # noqa: E402
+from common.settings import load_settings  # noqa: E402
+from services.predictor.features import FeatureConfig  # noqa: E402
+from services.predictor.labelling import LabelConfig  # noqa: E402
+from services.predictor.service import SERVICE, Predictor  # noqa: E402
+from services.predictor.settings import DEFAULT_MODEL, PredictorSettings  # noqa: E402
+
+PROG = "python -m services.predictor"
+COMMANDS = ("record", "train", "evaluate", "default-model")
+DEFAULT_EPISODES = 12
+EPISODE_S = 40.0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] in COMMANDS:
+        return offline(args)
+    settings = load_settings(PredictorSettings, args, PROG, __doc__ or "")
+    return run_service(SERVICE, settings, Predictor)
+
+
+# --- offline commands -----------------------------------------------------------------------
+def parser() -> argparse.ArgumentParser:
+    top = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    commands = top.add_subparsers(dest="command", required=True)
+
+    record = commands.add_parser("record", help="record clusters and start marks from the bus")
+    record.add_argument("--out", type=Path, required=True, help="recording file (.npz)")
+    record.add_argument("--duration", type=float, default=60.0, help="seconds to record")
+    record.add_argument(
+        "--keyboard", action="store_true", help="mark starts by typing a region number and Enter"
+    )
+    record.add_argument("--cell", default="cell1")
+    record.add_argument("--connect", default="", help="zenoh endpoints, comma-separated")
+    record.add_argument("--mode", choices=("client", "peer"), default="client")
+    record.add_argument("--user", default=None)
+    record.add_argument("--password-file", type=Path, default=None)
+
+    train = commands.add_parser("train", help="recordings to a model")
+    train.add_argument("recordings", nargs="+", type=Path, help="recording files (.npz)")
+    train.add_argument("--out", type=Path, default=DEFAULT_MODEL, help="model file to write")
+    _training_options(train)
+
+    evaluate = commands.add_parser("evaluate", help="train and evaluate, with plots and JSON")
+    evaluate.add_argument(
+        "--ue-adl",
+        type=Path,
+        default=None,
+        help="a folder laid out like the UE ADL database (ADL0NN/ folders)",
+    )
+    evaluate.add_argument(
+        "--train", default="ADL001,ADL002,ADL003", help="participants to train on, comma-separated"
+    )
+    evaluate.add_argument("--test", default="ADL004", help="participants to test on")
+    evaluate.add_argument(
+        "--sim-episodes",
+        type=int,
+        default=50,
+        help="without --ue-adl: procedural episodes (80 %% train, 20 %% test)",
+    )
+    evaluate.add_argument("--out", type=Path, default=Path("out/predictor/evaluation"))
+    evaluate.add_argument("--no-sweep", action="store_true", help="skip the tree-count sweep")
+    _training_options(evaluate)
+
+    default = commands.add_parser("default-model", help="the model of the default cell")
+    default.add_argument("--out", type=Path, default=DEFAULT_MODEL)
+    default.add_argument("--if-missing", action="store_true", help="do nothing if it exists")
+    default.add_argument(
+        "--episodes",
+        type=int,
+        default=DEFAULT_EPISODES,
+        help=f"procedural episodes of {EPISODE_S:.0f} s to record",
+    )
+    _training_options(default)
+    return top
+
+
+def _training_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trees", type=int, default=100)
+    p.add_argument("--max-depth", type=int, default=None)
+    p.add_argument(
+        "--test-fraction",
+        type=float,
+        default=0.2,
+        help="held-out trials for the summary (train only)",
+    )
+    p.add_argument(
+        "--s-timer",
+        type=float,
+        default=LabelConfig.s_timer_s,
+        help="seconds the hand must stay in the region to end a reach",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=2, help="processes for rendering, cores for trees")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("out/predictor/cache"),
+        help="frame tables of simulated recordings, reused between runs",
+    )
+    p.add_argument("--log-level", default="WARNING")
+
+
+def offline(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    configure_logging(getattr(args, "log_level", "INFO"))
+    try:
+        return {
+            "record": cmd_record,
+            "train": cmd_train,
+            "evaluate": cmd_evaluate,
+            "default-model": cmd_default_model,
+        }[args.command](args)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _train_config(args: argparse.Namespace):
+    from services.predictor.training import TrainConfig
+
+    return TrainConfig(
+        trees=args.trees,
+        max_depth=args.max_depth,
+        test_fraction=args.test_fraction,
+        seed=args.seed,
+        jobs=args.jobs,
+    )
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from common.session import open_session
+    from common.settings import ServiceSettings
+    from services.predictor.recorder import record_session
+
+    settings = ServiceSettings(
+        cell=args.cell,
+        connect=[e for e in args.connect.split(",") if e],
+        mode=args.mode,
+        user=args.user,
+        password_file=args.password_file,
+    )
+
+    def progress(elapsed: float, total: float, frames: int, marks: int) -> None:
+        sys.stderr.write(
+            f"\rrecording {elapsed:5.1f}/{total:.0f} s: {frames} frames, {marks} start marks "
+        )
+
+    with open_session(settings) as session:
+        recording = record_session(
+            session, args.cell, args.duration, args.out, keyboard=args.keyboard, progress=progress
+        )
+    sys.stderr.write("\n")
+    print(f"{args.out}: {recording.n_frames} frames, {len(recording.marks)} start marks")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from services.predictor.dataset import frame_table
+    from services.predictor.recording import Recording
+    from services.predictor.training import train_model
+    from tools.progress import print_progress
+
+    features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
+    tables = []
+    for i, path in enumerate(args.recordings):
+        tables.append(frame_table(Recording.load(path), features, labelling))
+        print_progress(i + 1, len(args.recordings), "recordings")
+    info = {"recordings": [str(p) for p in args.recordings]}
+    model, report = train_model(tables, features, labelling, _train_config(args), info)
+    model.save(args.out)
+    print(json.dumps(report, indent=2))
+    print(f"model written to {args.out}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from tools.progress import print_progress
+    from tools.reach_data import report as reports
+
+    features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
+    config = _train_config(args)
+
+    def tables(sources, label):
+        return reports.frame_tables(
+            sources,
+            features,
+            labelling,
+            args.cache,
+            args.jobs,
+            lambda d, t: print_progress(d, t, label),
+        )
+
+    if args.ue_adl is not None:
+        train_ids, test_ids = _ids(args.train), _ids(args.test)
+        if set(train_ids) & set(test_ids):
+            raise ValueError(
+                f"participants both trained and tested on: {set(train_ids) & set(test_ids)}"
+            )
+        train_sources = reports.ue_adl_sources(args.ue_adl, train_ids)
+        test_sources = reports.ue_adl_sources(args.ue_adl, test_ids)
+        info = {
+            "data": "ue_adl",
+            "root": str(args.ue_adl),
+            "train_participants": train_ids,
+            "test_participants": test_ids,
+        }
+    else:
+        sources = reports.procedural_sources(range(1000, 1000 + args.sim_episodes), EPISODE_S)
+        cut = max(1, round(0.8 * len(sources)))
+        train_sources, test_sources = sources[:cut], sources[cut:]
+        info = {
+            "data": "procedural",
+            "train_episodes": len(train_sources),
+            "test_episodes": len(test_sources),
+        }
+    if not test_sources:
+        raise ValueError("nothing to test on")
+    train_tables = tables(train_sources, "train recordings")
+    test_tables = tables(test_sources, "test recordings")
+    model, report = reports.evaluate(
+        train_tables,
+        test_tables,
+        features,
+        labelling,
+        config,
+        test_sources[0],
+        sweep=not args.no_sweep,
+        info=info,
+    )
+    model.save(args.out / "model.npz")
+    paths = reports.write_report(report, args.out)
+    for participant, scores in report["participants"].items():
+        print(
+            f"{participant}: {scores['trials']} trials, correct from the first 40 % "
+            f"{100 * scores['accuracy_at_40pct']:.1f} %, 50 % "
+            f"{100 * scores['accuracy_at_50pct']:.1f} %"
+        )
+    print("written:", ", ".join(str(p) for p in paths))
+    return 0
+
+
+def cmd_default_model(args: argparse.Namespace) -> int:
+    if args.if_missing and args.out.exists():
+        print(f"{args.out} exists")
+        return 0
+    from services.predictor.training import train_model
+    from tools.progress import print_progress
+    from tools.reach_data import report as reports
+
+    features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
+    sources = reports.procedural_sources(range(args.episodes), EPISODE_S)
+    tables = reports.frame_tables(
+        sources,
+        features,
+        labelling,
+        args.cache,
+        args.jobs,
+        lambda d, t: print_progress(d, t, "simulated episodes"),
+    )
+    info = {
+        "data": "procedural",
+        "episodes": args.episodes,
+        "episode_s": EPISODE_S,
+        "command": "default-model",
+    }
+    model, report = train_model(tables, features, labelling, _train_config(args), info)
+    model.save(args.out)
+    print(json.dumps(report, indent=2))
+    print(f"model written to {args.out}")
+    return 0
+
+
+def _ids(text: str) -> list[str]:
+    return [part.strip().upper() for part in text.split(",") if part.strip()]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

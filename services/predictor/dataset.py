@@ -1,0 +1,157 @@
+"""Recordings to a training set: per-frame occupancy, labels, reach groups, F(t).
+
+Consumes recordings (services.predictor.recording); produces `FrameTable`s (what a
+recording boils down to for the predictor: the stamps, f(t) of every frame, the hand points,
+the semi-automatic labels, and which reach each frame belongs to) and from them the feature
+matrix, with the same gap rule as the online history. A FrameTable is small (the points are
+gone), so evaluations cache them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.predictor.features import FeatureConfig, FeatureHistory, occupancy
+from services.predictor.labelling import LabelConfig, Reach, hand_points, label_frames
+from services.predictor.recording import ReachMark, Recording
+
+
+@dataclass
+class FrameTable:
+    stamps_s: NDArray[np.float64]  # (N,)
+    occupancy: NDArray[np.bool_]  # (N, n_voxels)
+    hands: NDArray[np.float64]  # (N, 3) perceived hand point, NaN without points
+    labels: NDArray[np.int64]  # (N,) semi-automatic labels
+    reach_index: NDArray[np.int64]  # (N,) index of the latest mark at or before the frame, -1
+    marks: tuple[ReachMark, ...]
+    reaches: list[Reach]
+    truth_hand: NDArray[np.float64] | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.stamps_s)
+
+    def save(self, path: str | Path) -> None:
+        arrays = {
+            "stamps_s": self.stamps_s,
+            "occupancy": np.packbits(self.occupancy, axis=1),
+            "n_voxels": np.array(self.occupancy.shape[1]),
+            "hands": self.hands,
+            "labels": self.labels,
+            "reach_index": self.reach_index,
+            "marks": np.array(
+                [[m.start_s, m.region, np.nan if m.end_s is None else m.end_s] for m in self.marks]
+            ).reshape(-1, 3),
+            "reaches": np.array(
+                [
+                    [r.start_s, r.mark_region, r.region, np.nan if r.end_s is None else r.end_s]
+                    for r in self.reaches
+                ]
+            ).reshape(-1, 4),
+        }
+        if self.truth_hand is not None:
+            arrays["truth_hand"] = self.truth_hand
+        arrays["meta"] = np.array(json.dumps(self.meta))
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        with Path(path).open("wb") as out:
+            np.savez_compressed(out, **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> FrameTable:
+        with np.load(path, allow_pickle=False) as data:
+            n_voxels = int(data["n_voxels"])
+            occ = np.unpackbits(data["occupancy"], axis=1, count=n_voxels).astype(bool)
+
+            def maybe(v: float) -> float | None:
+                return None if np.isnan(v) else float(v)
+
+            return cls(
+                stamps_s=data["stamps_s"],
+                occupancy=occ,
+                hands=data["hands"],
+                labels=data["labels"],
+                reach_index=data["reach_index"],
+                marks=tuple(ReachMark(float(s), int(r), maybe(e)) for s, r, e in data["marks"]),
+                reaches=[
+                    Reach(float(s), int(m), int(r), maybe(e)) for s, m, r, e in data["reaches"]
+                ],
+                truth_hand=data.get("truth_hand"),
+                meta=json.loads(str(data["meta"])) if "meta" in data else {},
+            )
+
+
+def frame_table(
+    recording: Recording, features: FeatureConfig, labels: LabelConfig | None = None
+) -> FrameTable:
+    labels = labels or LabelConfig()
+    hands = hand_points(recording, labels)
+    frame_labels, reaches = label_frames(
+        recording.stamps_s, hands, recording.marks, recording.regions, labels
+    )
+    starts = np.array([m.start_s for m in recording.marks])
+    reach_index = np.searchsorted(starts, recording.stamps_s, side="right") - 1
+    occ = np.array(
+        [
+            occupancy(recording.points_at(i), features).astype(bool)
+            for i in range(recording.n_frames)
+        ]
+    ).reshape(-1, features.n_voxels)
+    return FrameTable(
+        recording.stamps_s,
+        occ,
+        hands,
+        frame_labels,
+        reach_index.astype(np.int64),
+        recording.marks,
+        reaches,
+        recording.truth_hand,
+        dict(recording.meta),
+    )
+
+
+def table_features(
+    table: FrameTable, config: FeatureConfig
+) -> tuple[NDArray[np.int8], NDArray[np.int64]]:
+    """F(t) of every frame with an unbroken history behind it, and those frames' indices."""
+    if table.occupancy.shape[1] != config.n_voxels:
+        raise ValueError(
+            f"the table has {table.occupancy.shape[1]} voxels, the features {config.n_voxels}"
+        )
+    history = FeatureHistory(config)
+    rows, index = [], []
+    for i in range(table.n_frames):
+        vector = history.push(float(table.stamps_s[i]), table.occupancy[i].astype(np.int8))
+        if vector is not None:
+            rows.append(vector)
+            index.append(i)
+    matrix = np.array(rows, dtype=np.int8).reshape(-1, config.n_features)
+    return matrix, np.array(index, dtype=np.int64)
+
+
+@dataclass
+class Dataset:
+    features: NDArray[np.int8]  # (n, n_features)
+    labels: NDArray[np.int64]  # (n,)
+    groups: NDArray[np.int64]  # (n,) one id per trial (recording, reach): the split unit
+    table: NDArray[np.int64]  # (n,) which table each row came from
+    frame: NDArray[np.int64]  # (n,) the row's frame in its table
+
+
+def build_dataset(tables: list[FrameTable], config: FeatureConfig) -> Dataset:
+    parts = []
+    group_base = 0
+    for t, table in enumerate(tables):
+        features, index = table_features(table, config)
+        # Frames before the first mark form a trial of their own.
+        groups = group_base + table.reach_index[index] + 1
+        group_base += len(table.marks) + 1
+        parts.append((features, table.labels[index], groups, np.full(len(index), t), index))
+    if not parts:
+        raise ValueError("no recordings")
+    return Dataset(*(np.concatenate([p[k] for p in parts]) for k in range(5)))

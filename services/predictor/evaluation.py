@@ -1,0 +1,123 @@
+"""Evaluation: how early the model names the right region (F-PREMO fig. 10).
+
+Consumes a model and frame tables it has not been trained on; produces, per trial (every
+start mark), the prediction at every frame of the motion and the motion's progress, the
+normalised distance ratio: 0 at the start, 1 with the hand where the motion ends
+(1 - |h(t) - h_end| / |h_start - h_end|, kept non-decreasing). "Accuracy at r" is the fraction
+of trials whose prediction is right at the first frame the ratio reaches r, i.e. from the
+first r of the motion. A trial's truth is the region the worker marked (-1 for a motion to no
+region). The hand is the simulator's hand keypoint where the table has it, else the
+perceived hand point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.predictor.dataset import FrameTable, table_features
+from services.predictor.model import RegionModel, weigh_no_region
+
+RATIOS = tuple(round(0.1 * i, 1) for i in range(11))
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    table: int
+    mark: int
+    truth: int
+    ratios: NDArray[np.float64]  # per frame of the motion, non-decreasing
+    probabilities: NDArray[np.float64]  # (frames, classes) the model's; NaN before F(t) exists
+    classes: NDArray[np.int64]
+    meta: dict
+
+    @property
+    def predicted(self) -> NDArray[np.int64]:
+        """The most probable label per frame, -2 where there is no prediction yet."""
+        known = np.isfinite(self.probabilities).all(axis=1)
+        best = np.argmax(np.nan_to_num(self.probabilities, nan=-1.0), axis=1)
+        return np.where(known, self.classes[best], -2)
+
+    def frame_at(self, ratio: float) -> int:
+        reached = np.flatnonzero(self.ratios >= ratio - 1e-9)
+        return int(reached[0]) if len(reached) else len(self.ratios) - 1
+
+    def prediction_at(self, ratio: float) -> int:
+        return int(self.predicted[self.frame_at(ratio)])
+
+    def correct_at(self, ratio: float) -> bool:
+        return self.prediction_at(ratio) == self.truth
+
+    def reweighted(self, no_region_weight: float) -> TrialResult:
+        weighted = weigh_no_region(self.probabilities, self.classes, no_region_weight)
+        return replace(self, probabilities=weighted)
+
+
+def frame_probabilities(model: RegionModel, table: FrameTable) -> NDArray[np.float64]:
+    """The model's probabilities at every frame (NaN before the history is full)."""
+    features, index = table_features(table, model.features)
+    probabilities = np.full((table.n_frames, len(model.labels)), np.nan)
+    if len(index):
+        probabilities[index] = model.probabilities_batch(features)
+    return probabilities
+
+
+def distance_ratio(hands: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Progress of a hand path (T, 3) towards its last point, in [0, 1], non-decreasing."""
+    filled = hands.copy()
+    for axis in range(3):
+        seen = np.isfinite(filled[:, axis])
+        if seen.any() and not seen.all():
+            filled[:, axis] = np.interp(
+                np.arange(len(filled)), np.flatnonzero(seen), filled[seen, axis]
+            )
+    if not np.isfinite(filled).all():
+        return np.linspace(0.0, 1.0, len(hands))
+    span = float(np.linalg.norm(filled[0] - filled[-1]))
+    if span < 1e-6:
+        return np.linspace(0.0, 1.0, len(hands))
+    progress = 1.0 - np.linalg.norm(filled - filled[-1], axis=1) / span
+    return np.maximum.accumulate(np.clip(progress, 0.0, 1.0))
+
+
+def trial_results(model: RegionModel, tables: list[FrameTable]) -> list[TrialResult]:
+    results = []
+    for t, table in enumerate(tables):
+        probabilities = frame_probabilities(model, table)
+        hands = table.truth_hand if table.truth_hand is not None else table.hands
+        for m, (mark, reach) in enumerate(zip(table.marks, table.reaches, strict=True)):
+            end_s = mark.end_s if mark.end_s is not None else reach.end_s
+            if end_s is None:
+                continue  # neither the simulator nor the labels know where it ends
+            frames = np.flatnonzero((table.stamps_s >= mark.start_s) & (table.stamps_s <= end_s))
+            if len(frames) < 2:
+                continue
+            ratios = distance_ratio(hands[frames])
+            results.append(
+                TrialResult(
+                    t,
+                    m,
+                    mark.region,
+                    ratios,
+                    probabilities[frames],
+                    model.forest.classes,
+                    table.meta,
+                )
+            )
+    return results
+
+
+def accuracy_by_ratio(results: list[TrialResult], ratios=RATIOS) -> dict[str, float]:
+    if not results:
+        return {}
+    return {f"{r:.1f}": float(np.mean([x.correct_at(r) for x in results])) for r in ratios}
+
+
+def accuracy_by_label(results: list[TrialResult], ratio: float) -> dict[str, float]:
+    labels = sorted({r.truth for r in results})
+    return {
+        str(v): float(np.mean([r.correct_at(ratio) for r in results if r.truth == v]))
+        for v in labels
+    }

@@ -1,0 +1,143 @@
+"""Training: a dataset of F(t) and semi-automatic labels to a compiled region model.
+
+Consumes frame tables (services.predictor.dataset); produces a `RegionModel` (scikit-learn's
+random forest, compiled) and a summary: frames and trials per label, the held-out split (by
+trial, so no reach is in both halves), held-out frame accuracy per label.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.ensemble import RandomForestClassifier
+from sklearn.model_selection import GroupShuffleSplit
+
+from services.predictor.dataset import Dataset, FrameTable, build_dataset
+from services.predictor.features import FeatureConfig
+from services.predictor.forest import CompiledForest
+from services.predictor.labelling import LabelConfig
+from services.predictor.model import RegionModel
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    trees: int = 100
+    max_depth: int | None = None
+    min_samples_leaf: int = 1
+    test_fraction: float = 0.2
+    seed: int = 0
+    jobs: int = -1
+
+
+def fit_forest(dataset: Dataset, rows: np.ndarray, config: TrainConfig) -> CompiledForest:
+    forest = RandomForestClassifier(
+        n_estimators=config.trees,
+        max_depth=config.max_depth,
+        min_samples_leaf=config.min_samples_leaf,
+        random_state=config.seed,
+        n_jobs=config.jobs,
+        class_weight="balanced_subsample",
+    )
+    forest.fit(dataset.features[rows], dataset.labels[rows])
+    return CompiledForest.from_sklearn(forest)
+
+
+def split_by_trial(dataset: Dataset, config: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Train and held-out rows; every trial wholly on one side."""
+    everything = np.arange(len(dataset.labels))
+    if config.test_fraction <= 0 or len(np.unique(dataset.groups)) < 2:
+        return everything, everything[:0]
+    splitter = GroupShuffleSplit(1, test_size=config.test_fraction, random_state=config.seed)
+    train, test = next(splitter.split(dataset.features, dataset.labels, dataset.groups))
+    return train, test
+
+
+def summary(dataset: Dataset, train: np.ndarray, test: np.ndarray, forest: CompiledForest) -> dict:
+    labels = [int(v) for v in np.unique(dataset.labels)]
+    result = {
+        "frames": len(dataset.labels),
+        "trials": len(np.unique(dataset.groups)),
+        "train_frames": len(train),
+        "test_frames": len(test),
+        "frames_per_label": {str(v): int((dataset.labels == v).sum()) for v in labels},
+        "train_trials": len(np.unique(dataset.groups[train])),
+        "test_trials": len(np.unique(dataset.groups[test])),
+    }
+    if len(test):
+        predicted = forest.classes[
+            np.argmax(forest.predict_proba_batch(dataset.features[test]), axis=1)
+        ]
+        truth = dataset.labels[test]
+        result["test_frame_accuracy"] = float(np.mean(predicted == truth))
+        result["test_accuracy_per_label"] = {
+            str(v): float(np.mean(predicted[truth == v] == v)) for v in labels if (truth == v).any()
+        }
+    return result
+
+
+def train_model(
+    tables: list[FrameTable],
+    features: FeatureConfig,
+    labelling: LabelConfig,
+    config: TrainConfig,
+    info: dict | None = None,
+    folds: list[int] | None = None,
+) -> tuple[RegionModel, dict]:
+    """A model trained on the training split, and the summary with its held-out scores.
+
+    With `folds` (one per table: a participant, or a group of episodes), the weight on
+    "no region" is chosen by holding each fold out in turn; without, it stays 1."""
+    dataset = build_dataset(tables, features)
+    if len(np.unique(dataset.labels)) < 2:
+        raise ValueError("the recordings hold only one label: nothing to tell apart")
+    train, test = split_by_trial(dataset, config)
+    forest = fit_forest(dataset, train, config)
+    report = summary(dataset, train, test, forest)
+    report["trees"] = config.trees
+    weight = 1.0
+    if folds is not None:
+        weight, report["no_region_weight_scores"] = choose_no_region_weight(
+            tables, folds, features, labelling, config
+        )
+    report["no_region_weight"] = weight
+    model_info = {**(info or {}), "training": report}
+    return RegionModel(forest, features, labelling, weight, model_info), report
+
+
+NO_REGION_WEIGHTS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0)
+CALIBRATION_RATIOS = (0.4, 0.5)
+
+
+def choose_no_region_weight(
+    tables: list[FrameTable],
+    folds: list[int],
+    features: FeatureConfig,
+    labelling: LabelConfig,
+    config: TrainConfig,
+    candidates: tuple[float, ...] = NO_REGION_WEIGHTS,
+) -> tuple[float, dict[str, float]]:
+    """The weight on P(-1) that names the most held-out trials right from the first 40 and
+    50 % of their motion, over folds of the training tables (each fold held out once).
+    Ties go to the larger weight, the one nearer the forest's own."""
+    from services.predictor.evaluation import trial_results
+
+    held_out = []
+    for fold in sorted(set(folds)):
+        inside = [t for t, f in zip(tables, folds, strict=True) if f != fold]
+        outside = [t for t, f in zip(tables, folds, strict=True) if f == fold]
+        if not inside or not outside:
+            continue
+        dataset = build_dataset(inside, features)
+        forest = fit_forest(dataset, np.arange(len(dataset.labels)), config)
+        held_out += trial_results(RegionModel(forest, features, labelling), outside)
+    if not held_out:
+        return 1.0, {}
+    scores = {}
+    for weight in candidates:
+        reweighted = [r.reweighted(weight) for r in held_out]
+        scores[str(weight)] = float(
+            np.mean([r.correct_at(q) for r in reweighted for q in CALIBRATION_RATIOS])
+        )
+    best = max(candidates, key=lambda w: (scores[str(w)], w))
+    return best, scores

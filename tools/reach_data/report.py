@@ -1,0 +1,327 @@
+"""Simulated reach data sets, training on them, and the evaluation report (figs. 10-12).
+
+Consumes UE ADL trial files or procedural seeds; produces frame tables (cached under
+`cache_dir`, keyed by the feature and label settings, so a second evaluation reuses the
+rendering), models, and the report: a JSON file and PNG plots of accuracy against the
+normalised distance ratio (fig. 10), time per stage (fig. 11) and accuracy and prediction
+time against the number of trees (fig. 12).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from services.predictor.dataset import FrameTable, build_dataset, frame_table
+from services.predictor.evaluation import (
+    RATIOS,
+    TrialResult,
+    accuracy_by_label,
+    accuracy_by_ratio,
+    trial_results,
+)
+from services.predictor.features import FeatureConfig
+from services.predictor.labelling import LabelConfig
+from services.predictor.model import RegionModel
+from services.predictor.predictor import RegionPredictor
+from services.predictor.recording import Recording
+from services.predictor.training import TrainConfig, fit_forest, train_model
+from services.workcell_sim.mocap import list_trials
+from tools.reach_data.simulate import SimulatedRecorder, procedural_episode, ue_adl_episode
+
+log = logging.getLogger(__name__)
+PIPELINE_VERSION = 2  # bump when the simulator or perception changes what a table holds
+TREE_COUNTS = (10, 25, 50, 100, 200)
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class Source:
+    """One recording to make: a UE ADL trial file or a procedural seed."""
+
+    kind: str  # "ue_adl" or "procedural"
+    path: str = ""
+    seed: int = 0
+    duration_s: float = 40.0
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).stem if self.kind == "ue_adl" else f"seed{self.seed:05d}"
+
+
+def ue_adl_sources(root: str | Path, participants: Sequence[str]) -> list[Source]:
+    trials = [t for t in list_trials(Path(root), list(participants)) if not t.is_static]
+    if not trials:
+        raise FileNotFoundError(f"no UE ADL trials of {', '.join(participants)} under {root}")
+    return [Source("ue_adl", str(t.path)) for t in trials if t.task is not None]
+
+
+def procedural_sources(seeds: Sequence[int], duration_s: float = 40.0) -> list[Source]:
+    return [Source("procedural", seed=s, duration_s=duration_s) for s in seeds]
+
+
+def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -> str:
+    stamp = ""
+    if source.kind == "ue_adl":
+        st = Path(source.path).stat()
+        stamp = f"{st.st_size}:{int(st.st_mtime)}"
+    text = json.dumps(
+        [PIPELINE_VERSION, asdict(source), stamp, features.to_dict(), asdict(labelling)],
+        sort_keys=True,
+    )
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
+_RECORDER: SimulatedRecorder | None = None
+
+
+def record(source: Source) -> Recording:
+    global _RECORDER  # one simulated cell (and background model) per worker process
+    if _RECORDER is None:
+        _RECORDER = SimulatedRecorder()
+    if source.kind == "ue_adl":
+        episode = ue_adl_episode(source.path)
+    else:
+        episode = procedural_episode(source.seed, source.duration_s)
+    return _RECORDER.record(episode)
+
+
+def _make_table(args: tuple[Source, FeatureConfig, LabelConfig, str]) -> str:
+    source, features, labelling, path = args
+    table = frame_table(record(source), features, labelling)
+    table.save(path)
+    return path
+
+
+def frame_tables(
+    sources: list[Source],
+    features: FeatureConfig,
+    labelling: LabelConfig,
+    cache_dir: Path,
+    jobs: int = 1,
+    progress: Progress | None = None,
+) -> list[FrameTable]:
+    """Tables of every source, rendered and perceived where the cache does not have them."""
+    paths = [
+        cache_dir / source.kind / f"{source.name}-{cache_key(source, features, labelling)}.npz"
+        for source in sources
+    ]
+    todo = [
+        (s, features, labelling, str(p))
+        for s, p in zip(sources, paths, strict=True)
+        if not p.exists()
+    ]
+    done = len(sources) - len(todo)
+    if progress is not None:
+        progress(done, len(sources))
+    if todo:
+        if jobs > 1:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                for _ in pool.map(_make_table, todo):
+                    done += 1
+                    if progress is not None:
+                        progress(done, len(sources))
+        else:
+            for item in todo:
+                _make_table(item)
+                done += 1
+                if progress is not None:
+                    progress(done, len(sources))
+    return [FrameTable.load(p) for p in paths]
+
+
+# --- measurements ---------------------------------------------------------------------------
+def predictor_stage_ms(model: RegionModel, source: Source, frames: int = 150) -> dict[str, float]:
+    """Mean time per predictor stage, the online path, over a recording's frames."""
+    recording = record(source)
+    predictor = RegionPredictor(model)
+    sums: dict[str, list[float]] = {}
+    for i in range(min(frames, recording.n_frames)):
+        prediction = predictor.update(float(recording.stamps_s[i]), recording.points_at(i))
+        if prediction is not None:
+            for stage, ms in prediction.stage_ms.items():
+                sums.setdefault(stage, []).append(ms)
+    return {stage: float(np.mean(v)) for stage, v in sums.items()}
+
+
+def perception_stage_ms(tables: list[FrameTable]) -> dict[str, float]:
+    stages: dict[str, list[float]] = {}
+    for table in tables:
+        for stage, ms in table.meta.get("perception_stage_ms", {}).items():
+            stages.setdefault(stage, []).append(ms)
+    return {stage: float(np.mean(v)) for stage, v in stages.items()}
+
+
+def tree_sweep(
+    train: list[FrameTable],
+    test: list[FrameTable],
+    features: FeatureConfig,
+    labelling: LabelConfig,
+    config: TrainConfig,
+    no_region_weight: float = 1.0,
+    counts: Sequence[int] = TREE_COUNTS,
+) -> list[dict]:
+    """Accuracy at 50 % and the compiled forest's time per prediction against the trees."""
+    dataset = build_dataset(train, features)
+    rows = np.arange(len(dataset.labels))
+    probe = build_dataset(test, features).features[:300]
+    sweep = []
+    for trees in counts:
+        forest = fit_forest(dataset, rows, TrainConfig(**{**asdict(config), "trees": trees}))
+        model = RegionModel(forest, features, labelling, no_region_weight)
+        results = trial_results(model, test)
+        forest.warm_up()
+        start = time.perf_counter()
+        for x in probe:
+            forest.predict_proba(x)
+        per_ms = (time.perf_counter() - start) * 1e3 / max(len(probe), 1)
+        sweep.append(
+            {
+                "trees": trees,
+                "accuracy_at_50pct": accuracy_by_ratio(results)["0.5"],
+                "accuracy_at_40pct": accuracy_by_ratio(results)["0.4"],
+                "prediction_ms": per_ms,
+            }
+        )
+    return sweep
+
+
+def calibration_folds(tables: list[FrameTable], episode_folds: int = 3) -> list[int]:
+    """Held-out groups for the "no region" weight: one per participant of motion capture,
+    else the episodes dealt into a few folds."""
+    participants = sorted({t.meta.get("participant", "") for t in tables})
+    if len(participants) > 1:
+        return [participants.index(t.meta.get("participant", "")) for t in tables]
+    return [i % episode_folds for i in range(len(tables))]
+
+
+def participant_scores(results: list[TrialResult]) -> dict[str, dict]:
+    by_participant: dict[str, list[TrialResult]] = {}
+    for r in results:
+        by_participant.setdefault(r.meta.get("participant", "sim"), []).append(r)
+    return {p: scores(rs) for p, rs in sorted(by_participant.items())}
+
+
+def scores(results: list[TrialResult]) -> dict:
+    curve = accuracy_by_ratio(results)
+    return {
+        "trials": len(results),
+        "accuracy_at_40pct": curve.get("0.4"),
+        "accuracy_at_50pct": curve.get("0.5"),
+        "accuracy_by_ratio": curve,
+        "accuracy_at_50pct_by_label": accuracy_by_label(results, 0.5),
+    }
+
+
+# --- the report -----------------------------------------------------------------------------
+def evaluate(
+    train_tables: list[FrameTable],
+    test_tables: list[FrameTable],
+    features: FeatureConfig,
+    labelling: LabelConfig,
+    config: TrainConfig,
+    timing_source: Source,
+    *,
+    sweep: bool = True,
+    info: dict | None = None,
+) -> tuple[RegionModel, dict]:
+    model, training = train_model(
+        train_tables,
+        features,
+        labelling,
+        TrainConfig(**{**asdict(config), "test_fraction": 0.0}),
+        info,
+        folds=calibration_folds(train_tables),
+    )
+    results = trial_results(model, test_tables)
+    report = {
+        "features": features.to_dict(),
+        "labelling": asdict(labelling),
+        "training": training,
+        "test": scores(results),
+        "participants": participant_scores(results),
+        "stage_ms": {
+            **perception_stage_ms(test_tables),
+            **predictor_stage_ms(model, timing_source),
+        },
+        "ratios": list(RATIOS),
+        **(info or {}),
+    }
+    if sweep:
+        report["trees"] = tree_sweep(
+            train_tables, test_tables, features, labelling, config, model.no_region_weight
+        )
+    return model, report
+
+
+def write_report(report: dict, out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
+    return [out / "evaluation.json", *plot_report(report, out)]
+
+
+def plot_report(report: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    figure, axis = plt.subplots(figsize=(6, 4))
+    for name, part in report["participants"].items():
+        curve = part["accuracy_by_ratio"]
+        axis.plot([float(k) for k in curve], [100 * v for v in curve.values()], "o-", label=name)
+    axis.axhline(90, color="grey", ls=":", lw=1)
+    axis.axhline(80, color="grey", ls=":", lw=1)
+    axis.set(
+        xlabel="normalised distance ratio of the reach",
+        ylabel="correct (%)",
+        ylim=(0, 102),
+        title="Accuracy against the progress of the motion (fig. 10)",
+    )
+    axis.legend()
+    paths.append(_save(figure, out / "accuracy_by_ratio.png"))
+
+    figure, axis = plt.subplots(figsize=(6, 4))
+    stages = report["stage_ms"]
+    axis.barh(list(stages), list(stages.values()))
+    axis.set(xlabel="ms per frame (mean)", title="Time per stage (fig. 11)")
+    paths.append(_save(figure, out / "stage_times.png"))
+
+    if "trees" in report:
+        figure, axis = plt.subplots(figsize=(6, 4))
+        trees = [s["trees"] for s in report["trees"]]
+        axis.plot(
+            trees,
+            [100 * s["accuracy_at_50pct"] for s in report["trees"]],
+            "o-",
+            label="correct at 50 % (%)",
+        )
+        axis.set(
+            xlabel="trees",
+            ylabel="correct at 50 % (%)",
+            ylim=(0, 102),
+            title="Accuracy and prediction time against trees (fig. 12)",
+        )
+        twin = axis.twinx()
+        twin.plot(trees, [s["prediction_ms"] for s in report["trees"]], "s--", color="C1")
+        twin.set_ylabel("ms per prediction (compiled forest)", color="C1")
+        paths.append(_save(figure, out / "trees.png"))
+    return paths
+
+
+def _save(figure, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+    return path
