@@ -10,7 +10,8 @@ import pytest
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.e2e
-MODULES = ("services.router", "services.robot_bridge", "services.workcell_sim", "launcher")
+MODULES = ("services.router", "services.robot_bridge", "services.workcell_sim",
+           "services.predictor", "launcher")  # fmt: skip
 
 
 def _run(*argv: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -47,3 +48,23 @@ def test_mocap_without_data_exits_2(tmp_path):
                   "--mocap-path", str(tmp_path / "nowhere"))  # fmt: skip
     assert result.returncode == 2
     assert "motion capture folder" in result.stderr
+
+
+def test_predictor_trains_a_model_from_a_recording_file(tmp_path):
+    from services.predictor.model import RegionModel
+    from tests.reach_fixtures import synthetic_recording
+
+    recording = synthetic_recording(7, 20.0).save(tmp_path / "session.npz")
+    result = _run("services.predictor", "train", str(recording), "--out",
+                  str(tmp_path / "m.npz"), "--trees", "5", "--jobs", "1")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert '"frames"' in result.stdout and "model written" in result.stdout
+    assert RegionModel.load(tmp_path / "m.npz").forest.n_trees == 5
+
+
+def test_predictor_commands_fail_clearly(tmp_path):
+    result = _run("services.predictor", "evaluate", "--ue-adl", str(tmp_path), "--no-sweep")
+    assert result.returncode == 2 and "no UE ADL trials" in result.stderr
+    (tmp_path / "bad.npz").write_bytes(b"x")
+    result = _run("services.predictor", "train", str(tmp_path / "bad.npz"))
+    assert result.returncode == 2 and "cannot read a reach recording" in result.stderr

@@ -1,0 +1,54 @@
+"""Simulated reach recordings through the whole perception pipeline, and their labels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.predictor.dataset import frame_table
+from services.predictor.features import FeatureConfig
+from services.predictor.labelling import LabelConfig
+from tests.conftest import shared_data
+from tools.reach_data.simulate import (
+    UE_ADL_REGIONS,
+    SimulatedRecorder,
+    procedural_episode,
+    ue_adl_episode,
+)
+
+
+@pytest.fixture(scope="module")
+def recorder() -> SimulatedRecorder:
+    return SimulatedRecorder(seed=0)
+
+
+def test_a_ue_adl_forward_reach_is_labelled_with_its_target(recorder):
+    episode = ue_adl_episode(shared_data("ue_adl", "ADL001", "ADL001FR1.csv"))
+    (mark,) = episode.marks
+    assert mark.region == UE_ADL_REGIONS[("F", "R")]
+    recording = recorder.record(episode)
+    assert recording.n_frames == int(episode.duration_s * 30)
+    assert min(len(recording.points_at(i)) for i in range(recording.n_frames)) > 500
+    table = frame_table(recording, FeatureConfig(), LabelConfig())
+    (reach,) = table.reaches
+    assert reach.region == mark.region
+    # The hand settles in the target box after the start and before the motion ends.
+    assert mark.start_s < reach.end_s <= mark.end_s + 0.1
+    labelled = table.stamps_s[table.labels == mark.region]
+    assert labelled[0] == pytest.approx(mark.start_s, abs=1 / 30) and len(labelled) >= 5
+    assert "perception_stage_ms" in recording.meta
+
+
+def test_drinking_is_a_motion_to_no_region():
+    episode = ue_adl_episode(shared_data("ue_adl", "ADL002", "ADL002DL1.csv"))
+    assert [m.region for m in episode.marks] == [-1] and episode.regions == {}
+
+
+def test_procedural_marks_are_the_scripts_reaches_and_idle_motions():
+    episode = procedural_episode(3, 40.0)
+    regions = [m.region for m in episode.marks]
+    assert all(-1 <= r < 6 for r in regions) and any(r >= 0 for r in regions)
+    starts = [m.start_s for m in episode.marks]
+    assert starts == sorted(starts) and set(episode.hands) == set(starts)
+    assert all(m.end_s is not None and m.end_s > m.start_s for m in episode.marks)
+    assert np.isfinite(starts).all()
