@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.messages import HumanClusters
 from services.predictor.recording import ReachMark, Recording, RecordingBuilder
 from services.workcell_sim.body import body_capsules
 from services.workcell_sim.worker import Worker
@@ -56,3 +57,17 @@ def synthetic_recording(seed: int, duration_s: float = 30.0, **script) -> Record
             hand = pose[f"{truth.hand[0]}_hand"]
         builder.add_frame(t, points, hand)
     return builder.build()
+
+
+def clusters_message(cell: str, seq: int, stamp_s: float, points: np.ndarray) -> HumanClusters:
+    """The worker's points as sensor fusion would publish them: one person cluster."""
+    stamp = round(stamp_s * 1e9)
+    n = len(points)
+    one = n > 0
+    return HumanClusters(
+        cell=cell, seq=seq, stamp_ns=stamp, source_stamp_ns=stamp,
+        points=np.asarray(points, np.float32).reshape(-1, 3),
+        temperatures_c=np.full(n, 33.0, np.float32), point_cluster=np.zeros(n, np.int32),
+        ids=(1,) if one else (), labels=("person",) if one else (),
+        confidences=(0.9,) if one else (),
+    )  # fmt: skip

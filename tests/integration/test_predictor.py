@@ -12,7 +12,7 @@ import pytest
 
 from common import keys
 from common.codec import encode
-from common.messages import HumanClusters, RegionPrediction
+from common.messages import RegionPrediction
 from common.runtime import ServiceRuntime
 from services.predictor.dataset import frame_table
 from services.predictor.evaluation import distance_ratio
@@ -22,7 +22,7 @@ from services.predictor.service import Predictor
 from services.predictor.settings import PredictorSettings
 from services.predictor.training import TrainConfig, train_model
 from tests.conftest import wait_for
-from tests.reach_fixtures import synthetic_recording
+from tests.reach_fixtures import clusters_message, synthetic_recording
 
 CELL = "pred1"
 SCRIPT = {"vary_body": False, "reach_probability": 0.95}
@@ -54,19 +54,6 @@ def predictor_node(session, model: Path):
         thread.join(5)
 
 
-def clusters_message(seq: int, stamp_s: float, points: np.ndarray) -> HumanClusters:
-    stamp = round(stamp_s * 1e9)
-    n = len(points)
-    one = n > 0
-    return HumanClusters(
-        cell=CELL, seq=seq, stamp_ns=stamp, source_stamp_ns=stamp,
-        points=np.asarray(points, np.float32).reshape(-1, 3),
-        temperatures_c=np.full(n, 33.0, np.float32), point_cluster=np.zeros(n, np.int32),
-        ids=(1,) if one else (), labels=("person",) if one else (),
-        confidences=(0.9,) if one else (),
-    )  # fmt: skip
-
-
 def handled(runtime: ServiceRuntime, predictions: list) -> int:
     return len(predictions) + runtime.counters.get("warming_up")
 
@@ -82,7 +69,7 @@ def publish_in_turn(runtime, publisher, predictions, messages) -> None:
 
 def test_names_the_region_of_most_reaches_before_the_hand_arrives(isolated_session, model_path):
     recording = synthetic_recording(101, 30.0, **SCRIPT)
-    messages = [clusters_message(i, float(recording.stamps_s[i]), recording.points_at(i))
+    messages = [clusters_message(CELL, i, float(recording.stamps_s[i]), recording.points_at(i))
                 for i in range(recording.n_frames)]  # fmt: skip
     with predictor_node(isolated_session, model_path) as (runtime, publisher, predictions):
         publish_in_turn(runtime, publisher, predictions, messages)
@@ -108,7 +95,7 @@ def test_without_a_model_it_says_so_and_publishes_nothing(isolated_session, tmp_
         predictions,
     ):
         for i in range(20):
-            publisher.put(encode(clusters_message(i, i / 30, np.ones((5, 3)))))
+            publisher.put(encode(clusters_message(CELL, i, i / 30, np.ones((5, 3)))))
         wait_for(lambda: runtime.counters.get("published.region_prediction") == 0
                  and runtime.status().notes, 5, "status note")  # fmt: skip
         assert "no model at" in runtime.status().notes[0]

@@ -13,6 +13,7 @@ from tools.reach_data.simulate import (
     UE_ADL_REGIONS,
     SimulatedRecorder,
     procedural_episode,
+    record_ue_adl,
     ue_adl_episode,
 )
 
@@ -23,10 +24,12 @@ def recorder() -> SimulatedRecorder:
 
 
 def test_a_ue_adl_forward_reach_is_labelled_with_its_target(recorder):
-    episode = ue_adl_episode(shared_data("ue_adl", "ADL001", "ADL001FR1.csv"))
+    path = shared_data("ue_adl", "ADL001", "ADL001FR1.csv")
+    episode = ue_adl_episode(path)
     (mark,) = episode.marks
     assert mark.region == UE_ADL_REGIONS[("F", "R")]
-    recording = recorder.record(episode)
+    recording = record_ue_adl(recorder, path)
+    assert set(recording.regions) == {mark.region}
     assert recording.n_frames == int(episode.duration_s * 30)
     assert min(len(recording.points_at(i)) for i in range(recording.n_frames)) > 500
     table = frame_table(recording, FeatureConfig(), LabelConfig())
@@ -41,7 +44,7 @@ def test_a_ue_adl_forward_reach_is_labelled_with_its_target(recorder):
 
 def test_drinking_is_a_motion_to_no_region():
     episode = ue_adl_episode(shared_data("ue_adl", "ADL002", "ADL002DL1.csv"))
-    assert [m.region for m in episode.marks] == [-1] and episode.regions == {}
+    assert [m.region for m in episode.marks] == [-1]
 
 
 def test_procedural_marks_are_the_scripts_reaches_and_idle_motions():

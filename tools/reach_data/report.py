@@ -35,10 +35,10 @@ from services.predictor.predictor import RegionPredictor
 from services.predictor.recording import Recording
 from services.predictor.training import TrainConfig, fit_forest, train_model
 from services.workcell_sim.mocap import list_trials
-from tools.reach_data.simulate import SimulatedRecorder, procedural_episode, ue_adl_episode
+from tools.reach_data.simulate import SimulatedRecorder, procedural_episode, record_ue_adl
 
 log = logging.getLogger(__name__)
-PIPELINE_VERSION = 2  # bump when the simulator or perception changes what a table holds
+PIPELINE_VERSION = 3  # bump when the simulator or perception changes what a table holds
 TREE_COUNTS = (10, 25, 50, 100, 200)
 Progress = Callable[[int, int], None]
 
@@ -83,20 +83,18 @@ def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -
 _RECORDER: SimulatedRecorder | None = None
 
 
-def record(source: Source) -> Recording:
+def record(source: Source, labelling: LabelConfig | None = None) -> Recording:
     global _RECORDER  # one simulated cell (and background model) per worker process
     if _RECORDER is None:
         _RECORDER = SimulatedRecorder()
     if source.kind == "ue_adl":
-        episode = ue_adl_episode(source.path)
-    else:
-        episode = procedural_episode(source.seed, source.duration_s)
-    return _RECORDER.record(episode)
+        return record_ue_adl(_RECORDER, source.path, labelling)
+    return _RECORDER.record(procedural_episode(source.seed, source.duration_s))
 
 
 def _make_table(args: tuple[Source, FeatureConfig, LabelConfig, str]) -> str:
     source, features, labelling, path = args
-    table = frame_table(record(source), features, labelling)
+    table = frame_table(record(source, labelling), features, labelling)
     table.save(path)
     return path
 

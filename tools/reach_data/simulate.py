@@ -10,8 +10,10 @@ along for evaluation only.
 
 UE ADL: a trial is placed with its resting hands at the station, as recorded (no shift
 towards a box, which would tell the target away by where the body stands); the four reach
-targets (forward and across, each hand) are four regions of their own, a box around the
-trial's target; drinking and combing are motions to no region (-1).
+targets (forward and across, each hand) are four regions of their own: a 10 cm box around
+where the trial's hand point settles at the end of the reach (as a parts bin would be where
+the hand goes), so the hand enters it only as it arrives; drinking and combing are motions
+to no region (-1).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from common.robot_model import sia5d
-from services.predictor.labelling import NO_REGION
+from services.predictor.labelling import NO_REGION, LabelConfig, hand_points
 from services.predictor.recording import ReachMark, Recording, RecordingBuilder, RegionVolumes
 from services.robot_bridge.trajectory import default_sia5d_task
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
@@ -37,7 +39,8 @@ FRAME_RATE_HZ = 30.0
 BACKGROUND_FRAMES = 12
 # UE ADL targets as regions: label per (task, side), and the box around a trial's target.
 UE_ADL_REGIONS = {("F", "L"): 0, ("F", "R"): 1, ("A", "L"): 2, ("A", "R"): 3}
-TARGET_HALF_SIZE_M = (0.10, 0.10, 0.15)
+TARGET_HALF_SIZE_M = (0.05, 0.05, 0.10)
+SETTLED_WINDOW_S = 0.07  # frames this close to the reach's end place its target box
 
 Progress = Callable[[int, int], None]
 
@@ -131,10 +134,6 @@ def ue_adl_episode(path: str | Path) -> Episode:
     replay = MocapReplay(read_vicon_csv(path), snap=False)
     label = UE_ADL_REGIONS.get((info.task, info.side), NO_REGION)
     start_s, end_s = replay.timing.start / replay.rate_hz, replay.timing.end / replay.rate_hz
-    regions = {}
-    if label != NO_REGION:
-        half = np.array(TARGET_HALF_SIZE_M)
-        regions[label] = (replay.target - half, replay.target + half)
     meta = {
         "source": "ue_adl",
         "trial": info.name,
@@ -145,10 +144,30 @@ def ue_adl_episode(path: str | Path) -> Episode:
         "gaps": replay.gap_report.summary(),
     }
     return Episode(
-        replay,
-        replay.duration,
-        (ReachMark(start_s, label, end_s),),
-        {start_s: replay.hand},
-        regions,
+        replay, replay.duration, (ReachMark(start_s, label, end_s),), {start_s: replay.hand}, {},
         meta,
-    )
+    )  # fmt: skip
+
+
+def settled_target_regions(recording: Recording, labelling: LabelConfig) -> RegionVolumes:
+    """A box around the hand point where each marked reach ends (its true end)."""
+    hands = hand_points(recording, labelling)
+    half = np.array(TARGET_HALF_SIZE_M)
+    regions = {}
+    for mark in recording.marks:
+        if mark.region == NO_REGION or mark.end_s is None:
+            continue
+        near = np.abs(recording.stamps_s - mark.end_s) <= SETTLED_WINDOW_S
+        if near.any() and np.isfinite(hands[near]).all(axis=1).any():
+            centre = np.nanmedian(hands[near], axis=0)
+            regions[mark.region] = (centre - half, centre + half)
+    return regions
+
+
+def record_ue_adl(
+    recorder: SimulatedRecorder, path: str | Path, labelling: LabelConfig | None = None
+) -> Recording:
+    """One UE ADL trial through the pipeline, its target box where the hand settles."""
+    recording = recorder.record(ue_adl_episode(path))
+    recording.regions = settled_target_regions(recording, labelling or LabelConfig())
+    return recording
