@@ -1,9 +1,9 @@
 """Benchmark of the predictor's compiled random forest against sklearn, one sample per call.
 
 Trains a RandomForestClassifier (--trees trees, all cores for training only) on synthetic
-voxel-like samples: --features int8 values in {-1, 0, 1} (free, unknown, occupied), mostly
-unknown, with each of 7 classes (labels -1..5) occupying a random quarter of its prototype
-voxels (the prototypes overlap: all are drawn from the same 15 % of the voxels). Then, pinned
+samples shaped like F(t): --features int8 values in {-1, 0, 1}, mostly 0, with each of 7
+classes (labels -1..5) occupying a random quarter of its prototype voxels (the prototypes
+overlap: all are drawn from the same 15 % of the voxels). Then, pinned
 to one core, times `CompiledForest.predict_proba` on single samples (mean and p99 over
 --repeats calls) against the 0.05 ms goal, and sklearn's `predict_proba` on one sample (mean
 over --sklearn-repeats calls, n_jobs=1), and checks that the probabilities of both are

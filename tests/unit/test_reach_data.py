@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sklearn.ensemble import RandomForestClassifier
 
-from services.predictor.dataset import frame_table
+from services.predictor.dataset import frame_table, table_features
 from services.predictor.features import FeatureConfig
+from services.predictor.forest import CompiledForest
 from services.predictor.labelling import LabelConfig
 from tests.conftest import shared_data
 from tools.reach_data.simulate import (
@@ -40,6 +42,16 @@ def test_a_ue_adl_forward_reach_is_labelled_with_its_target(recorder):
     labelled = table.stamps_s[table.labels == mark.region]
     assert labelled[0] == pytest.approx(mark.start_s, abs=1 / 30) and len(labelled) >= 5
     assert "perception_stage_ms" in recording.meta
+    # Real features: the compiled forest gives sklearn's probabilities on every frame.
+    features, _ = table_features(table, FeatureConfig())
+    forest = RandomForestClassifier(20, random_state=0).fit(
+        features, table.labels[-len(features) :]
+    )
+    compiled = CompiledForest.from_sklearn(forest)
+    np.testing.assert_array_equal(compiled.predict_proba_batch(features),
+                                  forest.predict_proba(features))  # fmt: skip
+    for x in features[::7]:
+        np.testing.assert_array_equal(compiled.predict_proba(x), forest.predict_proba(x[None])[0])
 
 
 def test_drinking_is_a_motion_to_no_region():
