@@ -8,13 +8,13 @@ voxels would mean other places): `ModelMismatchError` says which settings differ
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from services.predictor import files
 from services.predictor.features import FeatureConfig
 from services.predictor.forest import CompiledForest
 from services.predictor.labelling import LabelConfig
@@ -66,11 +66,7 @@ class RegionModel:
         return weigh_no_region(probabilities, self.forest.classes, self.no_region_weight)
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         header = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
             "features": self.features.to_dict(),
             "no_region_weight": self.no_region_weight,
             "labelling": {
@@ -81,43 +77,38 @@ class RegionModel:
             "info": self.info,
         }
         arrays = {f"forest_{k}": v for k, v in self.forest.to_arrays().items()}
-        with path.open("wb") as out:
-            np.savez_compressed(out, header=np.array(json.dumps(header)), **arrays)
-        return path
+        return files.write(path, FORMAT, FORMAT_VERSION, header, arrays)
 
     @classmethod
     def load(cls, path: str | Path, expected: FeatureConfig | None = None) -> RegionModel:
         """The model at `path`; with `expected`, refuse one trained on other features."""
+        header, data = files.read(path, FORMAT, FORMAT_VERSION, ModelError, "region model")
+        arrays = {k[len("forest_") :]: v for k, v in data.items() if k.startswith("forest_")}
         try:
-            with np.load(path, allow_pickle=False) as data:
-                header = json.loads(str(data["header"]))
-                arrays = {
-                    k[len("forest_") :]: data[k] for k in data.files if k.startswith("forest_")
-                }
-        except (OSError, KeyError, ValueError) as exc:
-            raise ModelError(f"{path}: cannot read a region model: {exc}") from exc
-        if header.get("format") != FORMAT or header.get("version") != FORMAT_VERSION:
-            raise ModelError(
-                f"{path}: not a version {FORMAT_VERSION} region model "
-                f"(format {header.get('format')!r}, version {header.get('version')!r})"
+            features = FeatureConfig.from_dict(header["features"])
+            if expected is not None and features != expected:
+                raise ModelMismatchError(f"{path}: {describe_mismatch(features, expected)}")
+            return cls(
+                CompiledForest.from_arrays(arrays),
+                features,
+                _label_config(header.get("labelling", {})),
+                float(header.get("no_region_weight", 1.0)),
+                header.get("info", {}),
             )
-        features = FeatureConfig.from_dict(header["features"])
-        if expected is not None and features != expected:
-            raise ModelMismatchError(f"{path}: {describe_mismatch(features, expected)}")
-        labelling = header.get("labelling", {})
-        return cls(
-            forest=CompiledForest.from_arrays(arrays),
-            features=features,
-            labelling=LabelConfig(
-                s_timer_s=labelling.get("s_timer_s", LabelConfig.s_timer_s),
-                max_reach_s=labelling.get("max_reach_s", LabelConfig.max_reach_s),
-                towards_shared_area=tuple(
-                    labelling.get("towards_shared_area", LabelConfig.towards_shared_area)
-                ),
-            ),
-            no_region_weight=float(header.get("no_region_weight", 1.0)),
-            info=header.get("info", {}),
-        )
+        except ModelError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{path}: cannot read a region model: {exc}") from exc
+
+
+def _label_config(values: dict) -> LabelConfig:
+    return LabelConfig(
+        s_timer_s=values.get("s_timer_s", LabelConfig.s_timer_s),
+        max_reach_s=values.get("max_reach_s", LabelConfig.max_reach_s),
+        towards_shared_area=tuple(
+            values.get("towards_shared_area", LabelConfig.towards_shared_area)
+        ),
+    )
 
 
 def weigh_no_region(probabilities: NDArray, classes: NDArray, weight: float) -> NDArray:

@@ -12,7 +12,6 @@ stored for evaluation; training never reads it.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.regions import region_bounds
+from services.predictor import files
 
 FORMAT = "hrc-reach-recording"
 FORMAT_VERSION = 1
@@ -77,11 +77,7 @@ class Recording:
         return self.points[self.offsets[i] : self.offsets[i + 1]]
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         header = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
             "marks": [[m.start_s, m.region, m.end_s] for m in self.marks],
             "regions": {
                 str(k): [list(map(float, lo)), list(map(float, hi))]
@@ -92,37 +88,28 @@ class Recording:
         arrays = {"stamps_s": self.stamps_s, "offsets": self.offsets, "points": self.points}
         if self.truth_hand is not None:
             arrays["truth_hand"] = self.truth_hand
-        with path.open("wb") as out:
-            np.savez_compressed(out, header=np.array(json.dumps(header)), **arrays)
-        return path
+        return files.write(path, FORMAT, FORMAT_VERSION, header, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> Recording:
+        header, data = files.read(path, FORMAT, FORMAT_VERSION, RecordingError, "reach recording")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                header = json.loads(str(data["header"]))
-                if header.get("format") != FORMAT or header.get("version") != FORMAT_VERSION:
-                    raise RecordingError(
-                        f"{path}: not a version {FORMAT_VERSION} reach recording "
-                        f"(format {header.get('format')!r}, version {header.get('version')!r})"
-                    )
-                truth = data.get("truth_hand")
-                return cls(
-                    stamps_s=data["stamps_s"].astype(np.float64),
-                    offsets=data["offsets"].astype(np.int64),
-                    points=data["points"].astype(np.float32),
-                    marks=tuple(
-                        ReachMark(float(s), int(r), None if e is None else float(e))
-                        for s, r, e in header["marks"]
-                    ),
-                    regions={
-                        int(k): (np.array(lo), np.array(hi))
-                        for k, (lo, hi) in header["regions"].items()
-                    },
-                    truth_hand=truth,
-                    meta=header.get("meta", {}),
-                )
-        except (OSError, KeyError, ValueError, TypeError) as exc:
+            return cls(
+                stamps_s=data["stamps_s"].astype(np.float64),
+                offsets=data["offsets"].astype(np.int64),
+                points=data["points"].astype(np.float32),
+                marks=tuple(
+                    ReachMark(float(s), int(r), None if e is None else float(e))
+                    for s, r, e in header["marks"]
+                ),
+                regions={
+                    int(k): (np.array(lo, dtype=float), np.array(hi, dtype=float))
+                    for k, (lo, hi) in header["regions"].items()
+                },
+                truth_hand=data.get("truth_hand"),
+                meta=header.get("meta", {}),
+            )
+        except (KeyError, ValueError, TypeError) as exc:
             if isinstance(exc, RecordingError):
                 raise
             raise RecordingError(f"{path}: cannot read a reach recording: {exc}") from exc
