@@ -263,7 +263,37 @@ def evaluate(
 def write_report(report: dict, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
-    return [out / "evaluation.json", *plot_report(report, out)]
+    (out / "report.md").write_text(markdown(report))
+    return [out / "evaluation.json", out / "report.md", *plot_report(report, out)]
+
+
+def markdown(report: dict) -> str:
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{100 * v:.1f}"
+
+    training = report["training"]
+    lines = [
+        "# Reach-region prediction: evaluation", "",
+        f"Data: {report.get('data')}; trained on {training['frames']} frames of "
+        f"{training['trials']} trials ({', '.join(report.get('train_participants', []))}), "
+        f"{training['trees']} trees, weight on P(-1) {training['no_region_weight']}.", "",
+        "| test participant | trials | correct from the first 40 % | 50 % |", "|---|---|---|---|",
+    ]  # fmt: skip
+    for name, part in report["participants"].items():
+        lines.append(f"| {name} | {part['trials']} | {pct(part['accuracy_at_40pct'])} | "
+                     f"{pct(part['accuracy_at_50pct'])} |")  # fmt: skip
+    lines += ["", "Correct at 50 % by true label: "
+              + ", ".join(f"{k}: {pct(v)}" for k, v in report["test"]
+                          ["accuracy_at_50pct_by_label"].items()), ""]  # fmt: skip
+    lines += ["| stage | ms per frame |", "|---|---|"]
+    lines += [f"| {k} | {v:.3f} |" for k, v in report["stage_ms"].items()]
+    if "trees" in report:
+        lines += ["", "| trees | correct at 40 % | at 50 % | ms per prediction |",
+                  "|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {s['trees']} | {pct(s['accuracy_at_40pct'])} | "
+                  f"{pct(s['accuracy_at_50pct'])} | {s['prediction_ms']:.4f} |"
+                  for s in report["trees"]]  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 def plot_report(report: dict, out: Path) -> list[Path]:
