@@ -101,6 +101,7 @@ def parser() -> argparse.ArgumentParser:
         help=f"procedural episodes of {EPISODE_S:.0f} s to record",
     )
     _training_options(default)
+    default.set_defaults(test_fraction=0.0)  # the shipped model learns from every episode
     return top
 
 
@@ -187,7 +188,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from services.predictor.dataset import frame_table
     from services.predictor.recording import Recording
-    from services.predictor.training import train_model
+    from services.predictor.training import calibration_folds, train_model
     from tools.progress import print_progress
 
     features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
@@ -196,7 +197,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         tables.append(frame_table(Recording.load(path), features, labelling))
         print_progress(i + 1, len(args.recordings), "recordings")
     info = {"recordings": [str(p) for p in args.recordings]}
-    model, report = train_model(tables, features, labelling, _train_config(args), info)
+    folds = calibration_folds(tables) if len(tables) > 1 else None
+    model, report = train_model(tables, features, labelling, _train_config(args), info, folds)
     model.save(args.out)
     print(json.dumps(report, indent=2))
     print(f"model written to {args.out}")
@@ -273,7 +275,7 @@ def cmd_default_model(args: argparse.Namespace) -> int:
     if args.if_missing and args.out.exists():
         print(f"{args.out} exists")
         return 0
-    from services.predictor.training import train_model
+    from services.predictor.training import calibration_folds, train_model
     from tools.progress import print_progress
     from tools.reach_data import report as reports
 
@@ -293,7 +295,9 @@ def cmd_default_model(args: argparse.Namespace) -> int:
         "episode_s": EPISODE_S,
         "command": "default-model",
     }
-    model, report = train_model(tables, features, labelling, _train_config(args), info)
+    config = _train_config(args)
+    model, report = train_model(tables, features, labelling, config, info,
+                                calibration_folds(tables))  # fmt: skip
     model.save(args.out)
     print(json.dumps(report, indent=2))
     print(f"model written to {args.out}")

@@ -7,7 +7,7 @@ trial, so no reach is in both halves), held-out frame accuracy per label.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from sklearn.ensemble import RandomForestClassifier
@@ -53,7 +53,8 @@ def split_by_trial(dataset: Dataset, config: TrainConfig) -> tuple[np.ndarray, n
     return train, test
 
 
-def summary(dataset: Dataset, train: np.ndarray, test: np.ndarray, forest: CompiledForest) -> dict:
+def summary(dataset: Dataset, train: np.ndarray, test: np.ndarray, model: RegionModel) -> dict:
+    """Counts, and the held-out frames' accuracy with the model's weight on "no region"."""
     labels = [int(v) for v in np.unique(dataset.labels)]
     result = {
         "frames": len(dataset.labels),
@@ -65,9 +66,8 @@ def summary(dataset: Dataset, train: np.ndarray, test: np.ndarray, forest: Compi
         "test_trials": len(np.unique(dataset.groups[test])),
     }
     if len(test):
-        predicted = forest.classes[
-            np.argmax(forest.predict_proba_batch(dataset.features[test]), axis=1)
-        ]
+        probabilities = model.probabilities_batch(dataset.features[test])
+        predicted = model.forest.classes[np.argmax(probabilities, axis=1)]
         truth = dataset.labels[test]
         result["test_frame_accuracy"] = float(np.mean(predicted == truth))
         result["test_accuracy_per_label"] = {
@@ -92,17 +92,27 @@ def train_model(
     if len(np.unique(dataset.labels)) < 2:
         raise ValueError("the recordings hold only one label: nothing to tell apart")
     train, test = split_by_trial(dataset, config)
-    forest = fit_forest(dataset, train, config)
-    report = summary(dataset, train, test, forest)
-    report["trees"] = config.trees
+    report: dict = {}
     weight = 1.0
     if folds is not None:
+        # A setting of the model like the trees: chosen on the training tables' folds.
         weight, report["no_region_weight_scores"] = choose_no_region_weight(
             tables, folds, features, labelling, config
         )
-    report["no_region_weight"] = weight
-    model_info = {**(info or {}), "training": report}
-    return RegionModel(forest, features, labelling, weight, model_info), report
+    forest = fit_forest(dataset, train, config)
+    model = RegionModel(forest, features, labelling, weight)
+    report = {**summary(dataset, train, test, model), **report, "trees": config.trees,
+              "no_region_weight": weight}  # fmt: skip
+    return replace(model, info={**(info or {}), "training": report}), report
+
+
+def calibration_folds(tables: list[FrameTable], episode_folds: int = 3) -> list[int]:
+    """Held-out groups for the "no region" weight: one per participant of motion capture,
+    else the recordings dealt into a few folds."""
+    participants = sorted({t.meta.get("participant", "") for t in tables})
+    if len(participants) > 1:
+        return [participants.index(t.meta.get("participant", "")) for t in tables]
+    return [i % episode_folds for i in range(len(tables))]
 
 
 NO_REGION_WEIGHTS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.5, 1.0)

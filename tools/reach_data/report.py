@@ -33,7 +33,7 @@ from services.predictor.labelling import LabelConfig
 from services.predictor.model import RegionModel
 from services.predictor.predictor import RegionPredictor
 from services.predictor.recording import Recording
-from services.predictor.training import TrainConfig, fit_forest, train_model
+from services.predictor.training import TrainConfig, calibration_folds, fit_forest, train_model
 from services.workcell_sim.mocap import list_trials
 from tools.reach_data.simulate import SimulatedRecorder, procedural_episode, record_ue_adl
 
@@ -190,15 +190,6 @@ def tree_sweep(
             }
         )
     return sweep
-
-
-def calibration_folds(tables: list[FrameTable], episode_folds: int = 3) -> list[int]:
-    """Held-out groups for the "no region" weight: one per participant of motion capture,
-    else the episodes dealt into a few folds."""
-    participants = sorted({t.meta.get("participant", "") for t in tables})
-    if len(participants) > 1:
-        return [participants.index(t.meta.get("participant", "")) for t in tables]
-    return [i % episode_folds for i in range(len(tables))]
 
 
 def participant_scores(results: list[TrialResult]) -> dict[str, dict]:
