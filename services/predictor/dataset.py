@@ -9,16 +9,19 @@ gone), so evaluations cache them.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from services.predictor import files
 from services.predictor.features import FeatureConfig, FeatureHistory, occupancy
 from services.predictor.labelling import LabelConfig, Reach, hand_points, label_frames
 from services.predictor.recording import ReachMark, Recording
+
+FORMAT = "hrc-frame-table"
+FORMAT_VERSION = 1
 
 
 @dataclass
@@ -37,53 +40,35 @@ class FrameTable:
     def n_frames(self) -> int:
         return len(self.stamps_s)
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path) -> Path:
         arrays = {
             "stamps_s": self.stamps_s,
             "occupancy": np.packbits(self.occupancy, axis=1),
-            "n_voxels": np.array(self.occupancy.shape[1]),
             "hands": self.hands,
             "labels": self.labels,
             "reach_index": self.reach_index,
-            "marks": np.array(
-                [[m.start_s, m.region, np.nan if m.end_s is None else m.end_s] for m in self.marks]
-            ).reshape(-1, 3),
-            "reaches": np.array(
-                [
-                    [r.start_s, r.mark_region, r.region, np.nan if r.end_s is None else r.end_s]
-                    for r in self.reaches
-                ]
-            ).reshape(-1, 4),
         }
         if self.truth_hand is not None:
             arrays["truth_hand"] = self.truth_hand
-        arrays["meta"] = np.array(json.dumps(self.meta))
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        with Path(path).open("wb") as out:
-            np.savez_compressed(out, **arrays)
+        header = {
+            "n_voxels": int(self.occupancy.shape[1]),
+            "marks": [[m.start_s, m.region, m.end_s] for m in self.marks],
+            "reaches": [[r.start_s, r.mark_region, r.region, r.end_s] for r in self.reaches],
+            "meta": self.meta,
+        }
+        return files.write(path, FORMAT, FORMAT_VERSION, header, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> FrameTable:
-        with np.load(path, allow_pickle=False) as data:
-            n_voxels = int(data["n_voxels"])
-            occ = np.unpackbits(data["occupancy"], axis=1, count=n_voxels).astype(bool)
-
-            def maybe(v: float) -> float | None:
-                return None if np.isnan(v) else float(v)
-
-            return cls(
-                stamps_s=data["stamps_s"],
-                occupancy=occ,
-                hands=data["hands"],
-                labels=data["labels"],
-                reach_index=data["reach_index"],
-                marks=tuple(ReachMark(float(s), int(r), maybe(e)) for s, r, e in data["marks"]),
-                reaches=[
-                    Reach(float(s), int(m), int(r), maybe(e)) for s, m, r, e in data["reaches"]
-                ],
-                truth_hand=data.get("truth_hand"),
-                meta=json.loads(str(data["meta"])) if "meta" in data else {},
-            )
+        header, data = files.read(path, FORMAT, FORMAT_VERSION, ValueError, "frame table")
+        occupancy = np.unpackbits(data["occupancy"], axis=1, count=header["n_voxels"])
+        return cls(
+            stamps_s=data["stamps_s"], occupancy=occupancy.astype(bool), hands=data["hands"],
+            labels=data["labels"], reach_index=data["reach_index"],
+            marks=tuple(ReachMark(s, r, e) for s, r, e in header["marks"]),
+            reaches=[Reach(s, m, r, e) for s, m, r, e in header["reaches"]],
+            truth_hand=data.get("truth_hand"), meta=header["meta"],
+        )  # fmt: skip
 
 
 def frame_table(

@@ -7,9 +7,11 @@ delta(k) = f(t - k*kappa0) - f(t - k*kappa0 - kappa1), so every value is -1, 0 o
 index = (ix * n + iy) * n + iz with ix along the cell's x axis; F(t) is the blocks in the order
 above, 1000 * (k0 + 2) values (4000 with the defaults).
 
-The lags are counted in frames of the nominal frame period. A stream that skips (a stamp gap
-longer than `max_gap_periods` frame periods) or goes backwards starts a new history, so a
-feature never mixes frames from either side of a gap.
+The lags are counted in frames of the nominal frame period and matched by stamp: f(t - j
+frames) is the frame stamped within half a period of t - j periods. When a frame a lag needs
+is missing (a dropped frame), there is no F(t) until it has passed out of the window; a
+stream that stops for longer than `max_gap_periods` periods or goes backwards starts a new
+history. So a feature never mixes frames from either side of a gap.
 
 kappa0 = kappa1 = 3 frames (0.1 s at 30 Hz): our choice, as the paper's table is not to hand;
 with k0 = 2 the features look 0.3 s back, about a quarter of a reach.
@@ -89,8 +91,19 @@ def occupancy(points: NDArray, config: FeatureConfig) -> NDArray[np.int8]:
     return grid
 
 
-def feature_vector(history: list[NDArray[np.int8]], config: FeatureConfig) -> NDArray[np.int8]:
-    """F(t) from occupancies newest first: history[j] is f(t - j frames)."""
+def needed_lags(config: FeatureConfig) -> tuple[int, ...]:
+    """The frame lags j whose f(t - j) enter F(t)."""
+    lags = {0}
+    for k in range(config.k0 + 1):
+        lags |= {k * config.kappa0, k * config.kappa0 + config.kappa1}
+    return tuple(sorted(lags))
+
+
+def feature_vector(
+    history: list[NDArray[np.int8] | None], config: FeatureConfig
+) -> NDArray[np.int8]:
+    """F(t) from occupancies newest first: history[j] is f(t - j frames) (None where F(t)
+    does not need it)."""
     if len(history) < config.history_frames:
         raise ValueError(f"F(t) needs {config.history_frames} frames, got {len(history)}")
     blocks = [history[0]]
@@ -101,27 +114,40 @@ def feature_vector(history: list[NDArray[np.int8]], config: FeatureConfig) -> ND
 
 
 class FeatureHistory:
-    """The occupancies of the last frames of one unbroken stream."""
+    """The occupancies of the last frames of one stream, by stamp."""
 
     def __init__(self, config: FeatureConfig) -> None:
         self.config = config
-        self._frames: deque[NDArray[np.int8]] = deque(maxlen=config.history_frames)
-        self._last_stamp_s: float | None = None
-        self.gaps = 0  # streams broken by a gap or a stamp going backwards
+        self._frames: deque[tuple[float, NDArray[np.int8]]] = deque()
+        self._lags = needed_lags(config)
+        self.gaps = 0  # streams broken by a long gap or a stamp going backwards
 
     def reset(self) -> None:
         self._frames.clear()
-        self._last_stamp_s = None
 
     def push(self, stamp_s: float, frame_occupancy: NDArray[np.int8]) -> NDArray[np.int8] | None:
-        """Add f(t) at `stamp_s`; F(t) once the unbroken history is long enough, else None."""
-        if self._last_stamp_s is not None:
-            step = stamp_s - self._last_stamp_s
-            if step <= 0 or step > self.config.max_gap_periods * self.config.frame_period_s:
+        """Add f(t) at `stamp_s`; F(t) when every frame it needs is there, else None."""
+        period = self.config.frame_period_s
+        if self._frames:
+            step = stamp_s - self._frames[-1][0]
+            if step <= 0 or step > self.config.max_gap_periods * period:
                 self.gaps += 1
-                self._frames.clear()
-        self._last_stamp_s = stamp_s
-        self._frames.appendleft(frame_occupancy)
-        if len(self._frames) < self.config.history_frames:
-            return None
-        return feature_vector(list(self._frames), self.config)
+                self.reset()
+        self._frames.append((stamp_s, frame_occupancy))
+        oldest = stamp_s - (self.config.history_frames - 0.5) * period
+        while self._frames[0][0] < oldest:
+            self._frames.popleft()
+        history: list[NDArray[np.int8] | None] = [None] * self.config.history_frames
+        for lag in self._lags:
+            history[lag] = self._at(stamp_s - lag * period, period)
+            if history[lag] is None:
+                return None
+        return feature_vector(history, self.config)
+
+    def _at(self, stamp_s: float, period: float) -> NDArray[np.int8] | None:
+        for stamp, frame in reversed(self._frames):
+            if abs(stamp - stamp_s) <= 0.5 * period:
+                return frame
+            if stamp < stamp_s:
+                return None
+        return None

@@ -8,6 +8,9 @@ is a clear error rather than a misread.
 from __future__ import annotations
 
 import json
+import os
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +20,11 @@ def write(path: str | Path, format_name: str, version: int, header: dict, arrays
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     full = {"format": format_name, "version": version, **header}
-    with path.open("wb") as out:
+    # Written aside and renamed: an interrupted write never leaves half a file in its place.
+    partial = path.with_name(path.name + ".partial")
+    with partial.open("wb") as out:
         np.savez_compressed(out, header=np.array(json.dumps(full)), **arrays)
+    os.replace(partial, path)
     return path
 
 
@@ -30,7 +36,8 @@ def read(
         with np.load(path, allow_pickle=False) as data:
             header = json.loads(str(data["header"]))
             arrays = {k: data[k] for k in data.files if k != "header"}
-    except (OSError, KeyError, ValueError, TypeError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile,
+            zlib.error) as exc:  # fmt: skip
         raise error(f"{path}: cannot read a {what}: {exc}") from exc
     if not isinstance(header, dict):
         raise error(f"{path}: cannot read a {what}: the header is not a mapping")

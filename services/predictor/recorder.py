@@ -129,11 +129,12 @@ def record_session(
                 )
         recorder.drain(0.0)
     finally:
+        # Also on Ctrl-C (SystemExit from the signal handler): the session is kept.
         recorder.close()
-    recording = recorder.builder.build()
+        recording = recorder.builder.build()
+        recording.save(out)
+        log.info("%s: %d frames, %d start marks", out, recording.n_frames, len(recording.marks))
     if recorder.dropped or recorder.invalid:
-        log.warning(
-            "%d messages dropped (queue full), %d malformed", recorder.dropped, recorder.invalid
-        )
-    recording.save(out)
+        log.warning("%d messages dropped (queue full), %d malformed", recorder.dropped,
+                    recorder.invalid)  # fmt: skip
     return recording

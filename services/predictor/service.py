@@ -1,17 +1,17 @@
 """The predictor node: the worker's clusters in, the reach-region prediction out.
 
-Consumes `perception/humans` (newest value; the points of every cluster not ruled out as a
-person are the worker) and `robot/state` (newest value, to rank the predicted regions by their
-distance to the robot); produces `prediction/region` for every cluster message once the
-feature history is long enough, stamped with the clusters' capture stamp. The prediction
-itself is `RegionPredictor` (pure). Without a usable model the node says why in its status
-and logs and publishes nothing, so the safety FIS runs without predictions.
+Consumes `perception/humans` (queued, so that no frame the feature history needs is skipped;
+the points of every cluster not ruled out as a person are the worker) and `robot/state`
+(newest value, to rank the predicted regions by their distance to the robot); produces
+`prediction/region` for every cluster message whose F(t) is complete, stamped with the
+clusters' capture stamp. The prediction itself is `RegionPredictor` (pure). Without a usable
+model the node says why in its status and logs and publishes nothing, so the safety FIS runs
+without predictions.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 import time
 
 import numpy as np
@@ -25,6 +25,7 @@ from services.predictor.settings import PredictorSettings
 
 log = logging.getLogger(__name__)
 SERVICE = "predictor"
+QUEUE_FRAMES = 15  # half a second of cluster messages; beyond that the oldest wait is lost
 
 
 def worker_points(message: HumanClusters) -> np.ndarray:
@@ -42,12 +43,8 @@ class Predictor:
         self._throttled = ThrottledLog(log)
         self._model_problem = ""
         self._predictor = self._load(settings)
-        self._wake = threading.Event()
-        self._humans = runtime.latest(
-            keys.humans(settings.cell),
-            HumanClusters,
-            "humans",
-            on_message=lambda _: self._wake.set(),
+        self._humans = runtime.queue(
+            keys.humans(settings.cell), HumanClusters, "humans", maxsize=QUEUE_FRAMES
         )
         self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state")
         self._pub = runtime.publisher(keys.region_prediction(settings.cell), "region_prediction")
@@ -77,10 +74,7 @@ class Predictor:
     def run(self) -> None:
         stop = self._runtime.stop_event
         while not stop.is_set():
-            if not self._wake.wait(0.1):
-                continue
-            self._wake.clear()
-            message = self._humans.take()
+            message = self._humans.get(timeout=0.1)
             if message is None or self._predictor is None:
                 continue
             try:

@@ -35,6 +35,15 @@ from services.sensor_fusion.tracking import ClosestPointTracker, TrackedPoint
 from services.sensor_fusion.validation import Label, VerdictBook
 
 
+def thin_points(points: NDArray, voxel_m: float) -> NDArray[np.intp]:
+    """Indices of one point per voxel (the first), for a lighter cluster message."""
+    if len(points) == 0:
+        return np.zeros(0, np.intp)
+    cells = np.floor(points / voxel_m).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return np.sort(first)
+
+
 @dataclass(frozen=True)
 class PerceptionConfig:
     eps_bs_m: float = 0.03  # F-PREMO eq. 11

@@ -45,6 +45,7 @@ from services.sensor_fusion.pipeline import (
     Perception,
     PerceptionConfig,
     PerceptionPipeline,
+    thin_points,
 )
 from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
 from services.sensor_fusion.settings import SensorFusionSettings
@@ -291,7 +292,7 @@ class SensorFusion:
     def _humans_message(self, result: Perception, source: int) -> HumanClusters:
         points, temps, index = [], [], []
         for i, cluster in enumerate(result.clusters):
-            keep = _thin(cluster.points, self._settings.message_voxel_m)
+            keep = thin_points(cluster.points, self._settings.message_voxel_m)
             points.append(cluster.points[keep])
             temps.append(cluster.temperatures_c[keep])
             index.append(np.full(len(keep), i, np.int32))
@@ -347,12 +348,3 @@ class SensorFusion:
         if not self._infos:
             notes.append("no camera info received yet")
         return tuple(notes)
-
-
-def _thin(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Indices of one point per voxel (the first), for a lighter message."""
-    if len(points) == 0:
-        return np.zeros(0, np.intp)
-    keys_ = np.floor(points / voxel_m).astype(np.int64)
-    _, first = np.unique(keys_, axis=0, return_index=True)
-    return np.sort(first)

@@ -69,6 +69,17 @@ def test_history_waits_for_enough_frames_and_never_mixes_across_a_gap():
     assert history.gaps == 2
 
 
+def test_a_dropped_frame_withholds_f_until_it_has_left_the_window():
+    history = FeatureHistory(SMALL)
+    frames = {i: np.full(8, i % 2, np.int8) for i in range(10)}
+    assert [history.push(0.1 * i, frames[i]) is None for i in range(4)] == [True] * 3 + [False]
+    # Frame 4 never arrives: F(5), F(6), F(7) would need it; F(8) does not.
+    assert [history.push(0.1 * i, frames[i]) is None for i in (5, 6, 7, 8)] == [True] * 3 + [False]
+    assert history.gaps == 0
+    # With jitter inside half a period the lags still find their frames.
+    assert history.push(0.9 + 0.01, frames[9]) is not None
+
+
 def test_bad_feature_settings_are_refused():
     with pytest.raises(ValueError):
         FeatureConfig(roi_size_m=1.05, voxel_m=0.1)

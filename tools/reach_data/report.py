@@ -38,7 +38,7 @@ from services.workcell_sim.mocap import list_trials
 from tools.reach_data.simulate import SimulatedRecorder, procedural_episode, record_ue_adl
 
 log = logging.getLogger(__name__)
-PIPELINE_VERSION = 3  # bump when the simulator or perception changes what a table holds
+PIPELINE_VERSION = 4  # bump when the simulator or perception changes what a table holds
 TREE_COUNTS = (10, 25, 50, 100, 200)
 Progress = Callable[[int, int], None]
 

@@ -1,19 +1,20 @@
 """Reach recordings made in the simulator, through the whole perception pipeline.
 
 Consumes a motion source (the procedural worker reaching into the six boxes, or one UE ADL
-motion-capture trial replayed at the station); produces a `Recording` exactly as the
-predictor would record it from the bus: every frame rendered by the simulated cameras (robot
-working), the worker's points found by the sensor-fusion pipeline (background subtraction,
-robot filter, clusters; every cluster not ruled out as a person), the capture stamps, and the
-start marks the worker would give. The simulator's truth (the reach's end, the hand) rides
-along for evaluation only.
+motion-capture trial replayed at the station); produces a `Recording` as the predictor
+would record it from the bus: every frame rendered by the simulated cameras (robot working),
+the worker's points found by the sensor-fusion pipeline (background subtraction, robot
+filter, clusters; every cluster not ruled out as a person) and thinned as its messages are,
+the capture stamps, and the start marks the worker would give. (The person detector does
+not run: no cluster is ruled out.) The simulator's truth (the reach's end, the hand) rides
+along for evaluation, and places the UE ADL target boxes below; the features never see it.
 
 UE ADL: a trial is placed with its resting hands at the station, as recorded (no shift
 towards a box, which would tell the target away by where the body stands); the four reach
-targets (forward and across, each hand) are four regions of their own: a 10 cm box around
-where the trial's hand point settles at the end of the reach (as a parts bin would be where
-the hand goes), so the hand enters it only as it arrives; drinking and combing are motions
-to no region (-1).
+targets (forward and across, each hand) are four regions of their own: a 10 x 10 x 20 cm box
+around where the trial's hand point settles at the end of the reach (the simulator's truth
+places it, as a parts bin would be where the hand goes), so the hand enters it only as it
+arrives; drinking and combing are motions to no region (-1).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from common.robot_model import sia5d
 from services.predictor.labelling import NO_REGION, LabelConfig, hand_points
 from services.predictor.recording import ReachMark, Recording, RecordingBuilder, RegionVolumes
 from services.robot_bridge.trajectory import default_sia5d_task
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
+from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
+from services.sensor_fusion.settings import SensorFusionSettings
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.mocap import MocapReplay, parse_trial_name, read_vicon_csv
 from services.workcell_sim.worker import IdleMotion, Worker
@@ -36,6 +38,7 @@ from services.workcell_sim.world import MotionSource, Workcell
 from tools.simcell import depth_cameras, pinhole, robot_at
 
 FRAME_RATE_HZ = 30.0
+MESSAGE_VOXEL_M = SensorFusionSettings.model_fields["message_voxel_m"].default
 BACKGROUND_FRAMES = 12
 # UE ADL targets as regions: label per (task, side), and the box around a trial's target.
 UE_ADL_REGIONS = {("F", "L"): 0, ("F", "R"): 1, ("A", "L"): 2, ("A", "R"): 3}
@@ -91,7 +94,9 @@ class SimulatedRecorder:
                 t,
                 frames.temperature_c["thermal"],
             )
-            worker = [c.points for c in perception.clusters if c.label != "not_person"]
+            # Thinned as sensor fusion thins the points it publishes: what the predictor sees.
+            worker = [c.points[thin_points(c.points, MESSAGE_VOXEL_M)]
+                      for c in perception.clusters if c.label != "not_person"]  # fmt: skip
             points = np.vstack(worker) if worker else np.zeros((0, 3), np.float32)
             builder.add_frame(t, points, _truth_hand(frames.truth.keypoints, episode, t))
             for stage, ms in perception.stage_ms.items():
