@@ -5,7 +5,8 @@ hrc/{cell}/prediction/region: the probability of every region (-1: no region), t
 probable one and the predicted region closest to the robot (F-PREMO eq. 2). Without a usable
 --model it says so in its status and publishes nothing.
 
-Offline commands (each has --help):
+Offline commands (each has --help; their feature settings come from the same HRC_ROI_MIN_M,
+HRC_VOXEL_M, HRC_K0, ... variables as the service's):
     record         record a training session from the bus (clusters and start marks)
     train          recordings -> dataset (semi-automatic labels) -> model, with a summary
     evaluate       accuracy against the progress of the reach, time per stage, trees:
@@ -146,6 +147,12 @@ def offline(argv: list[str]) -> int:
         return 2
 
 
+def service_features() -> FeatureConfig:
+    """The feature settings the service would run with (its HRC_* variables), so a model made
+    here is one it accepts."""
+    return PredictorSettings().feature_config()
+
+
 def _train_config(args: argparse.Namespace):
     from services.predictor.training import TrainConfig
 
@@ -191,7 +198,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from services.predictor.training import calibration_folds, train_model
     from tools.progress import print_progress
 
-    features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
+    features, labelling = service_features(), LabelConfig(s_timer_s=args.s_timer)
     tables = []
     for i, path in enumerate(args.recordings):
         tables.append(frame_table(Recording.load(path), features, labelling))
@@ -209,7 +216,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from tools.progress import print_progress
     from tools.reach_data import report as reports
 
-    features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
+    features, labelling = service_features(), LabelConfig(s_timer_s=args.s_timer)
     config = _train_config(args)
 
     def tables(sources, label):
@@ -279,7 +286,7 @@ def cmd_default_model(args: argparse.Namespace) -> int:
     from tools.progress import print_progress
     from tools.reach_data import report as reports
 
-    features, labelling = FeatureConfig(), LabelConfig(s_timer_s=args.s_timer)
+    features, labelling = service_features(), LabelConfig(s_timer_s=args.s_timer)
     sources = reports.procedural_sources(range(args.episodes), EPISODE_S)
     tables = reports.frame_tables(
         sources,

@@ -6,8 +6,9 @@ normalised distance ratio: 0 at the start, 1 with the hand where the motion ends
 (1 - |h(t) - h_end| / |h_start - h_end|, kept non-decreasing). "Accuracy at r" is the fraction
 of trials whose prediction is right at the first frame the ratio reaches r, i.e. from the
 first r of the motion. A trial's truth is the region the worker marked (-1 for a motion to no
-region). The hand is the simulator's hand keypoint where the table has it, else the
-perceived hand point.
+region); where nobody knows a motion's end (a recording from the bus), it lasts until the
+labels end it, else `max_reach_s` or the next mark. The hand is the simulator's hand keypoint
+where the table has it, else the perceived hand point.
 """
 
 from __future__ import annotations
@@ -87,10 +88,8 @@ def trial_results(model: RegionModel, tables: list[FrameTable]) -> list[TrialRes
     for t, table in enumerate(tables):
         probabilities = frame_probabilities(model, table)
         hands = table.truth_hand if table.truth_hand is not None else table.hands
-        for m, (mark, reach) in enumerate(zip(table.marks, table.reaches, strict=True)):
-            end_s = mark.end_s if mark.end_s is not None else reach.end_s
-            if end_s is None:
-                continue  # neither the simulator nor the labels know where it ends
+        for m, mark in enumerate(table.marks):
+            end_s = motion_end_s(table, m, model.labelling.max_reach_s)
             frames = np.flatnonzero((table.stamps_s >= mark.start_s) & (table.stamps_s <= end_s))
             if len(frames) < 2:
                 continue
@@ -107,6 +106,18 @@ def trial_results(model: RegionModel, tables: list[FrameTable]) -> list[TrialRes
                 )
             )
     return results
+
+
+def motion_end_s(table: FrameTable, m: int, max_reach_s: float) -> float:
+    """The end of mark m's motion: the simulator's, else where the labels end the reach, else
+    the longest reach (or the next mark, if sooner)."""
+    mark, reach = table.marks[m], table.reaches[m]
+    if mark.end_s is not None:
+        return mark.end_s
+    if reach.end_s is not None:
+        return reach.end_s
+    later = [k.start_s for k in table.marks[m + 1 :]]
+    return min([mark.start_s + max_reach_s, *later])
 
 
 def accuracy_by_ratio(results: list[TrialResult], ratios=RATIOS) -> dict[str, float]:

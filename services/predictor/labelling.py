@@ -100,11 +100,3 @@ def label_frames(
         labels[first : end + 1] = mark.region
         reaches.append(Reach(mark.start_s, mark.region, mark.region, float(stamps_s[end])))
     return labels, reaches
-
-
-def label_recording(
-    recording: Recording, config: LabelConfig | None = None
-) -> tuple[NDArray[np.int64], list[Reach]]:
-    config = config or LabelConfig()
-    hands = hand_points(recording, config)
-    return label_frames(recording.stamps_s, hands, recording.marks, recording.regions, config)

@@ -39,6 +39,9 @@ class BusRecorder:
             session.declare_subscriber(keys.reach_start(cell), self._on_reach_start),
         ]
         self.builder = RecordingBuilder(meta={"source": "bus", "cell": cell})
+        # The newest frame's capture stamp and when it arrived: a keyboard mark is put on the
+        # frames' clock (a camera's or the simulator's), not on this machine's.
+        self._clock: tuple[float, float] | None = None
 
     def _offer(self, item: HumanClusters | ReachMark) -> None:
         try:
@@ -48,7 +51,9 @@ class BusRecorder:
 
     def _on_humans(self, sample: zenoh.Sample) -> None:
         try:
-            self._offer(decode(HumanClusters, sample.payload.to_bytes()))
+            message = decode(HumanClusters, sample.payload.to_bytes())
+            self._clock = (message.source_stamp_ns / 1e9, time.monotonic())
+            self._offer(message)
         except CodecError as error:
             self.invalid += 1
             log.warning("ignored a malformed cluster message: %s", error)
@@ -63,8 +68,14 @@ class BusRecorder:
         self._offer(ReachMark(start.source_stamp_ns / 1e9, start.region))
 
     def mark_now(self, region: int) -> None:
-        """A start mark from the keyboard: at the wall-clock moment it was given."""
-        self._offer(ReachMark(time.time(), region))
+        """A start mark from the keyboard, at this moment on the frames' clock."""
+        if self._clock is None:
+            log.warning("no frame yet: the mark for region %d is ignored", region)
+            return
+        stamp_s, arrived = self._clock
+        if region != -1 and region not in self.builder.regions:
+            log.warning("region %d is not one of %s", region, sorted(self.builder.regions))
+        self._offer(ReachMark(stamp_s + time.monotonic() - arrived, region))
 
     def drain(self, timeout_s: float) -> None:
         try:

@@ -59,6 +59,7 @@ class Recording:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.marks = tuple(sorted(self.marks, key=lambda m: m.start_s))  # labels need order
         n = len(self.stamps_s)
         if self.offsets.shape != (n + 1,) or self.offsets[0] != 0:
             raise RecordingError("offsets must be (frames + 1,) starting at 0")
@@ -148,7 +149,7 @@ class RecordingBuilder:
             stamps_s=np.array(self._stamps, dtype=np.float64),
             offsets=offsets,
             points=points,
-            marks=tuple(sorted(self.marks, key=lambda m: m.start_s)),
+            marks=tuple(self.marks),
             regions=self.regions,
             truth_hand=None if np.isnan(truth).all() else truth,
             meta=self.meta,

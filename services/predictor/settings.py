@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from common.settings import CommaVector3, ServiceSettings
 from services.predictor.features import FeatureConfig
 
 DEFAULT_MODEL = Path("out/predictor/region_model.npz")
+_F = FeatureConfig()  # one set of defaults: the feature configuration's own
 
 
 class PredictorSettings(ServiceSettings):
@@ -20,19 +21,23 @@ class PredictorSettings(ServiceSettings):
         "and publishes no predictions.",
     )
     roi_min_m: CommaVector3 = Field(
-        (0.30, -0.50, -0.05),
+        _F.roi_min_m,
         description="Lower corner x,y,z of the region of interest (m, cell frame).",
     )
-    roi_size_m: float = Field(1.0, gt=0, description="Edge of the cubic region of interest (m).")
-    voxel_m: float = Field(0.1, gt=0, description="Voxel edge (m).")
-    k0: int = Field(2, ge=0, description="Number of deltas is k0 + 1.")
-    kappa0: int = Field(3, ge=1, description="Frames between the deltas.")
-    kappa1: int = Field(3, ge=1, description="Frames each delta spans.")
+    roi_size_m: float = Field(
+        _F.roi_size_m, gt=0, description="Edge of the cubic region of interest (m)."
+    )
+    voxel_m: float = Field(_F.voxel_m, gt=0, description="Voxel edge (m).")
+    k0: int = Field(_F.k0, ge=0, description="Number of deltas is k0 + 1.")
+    kappa0: int = Field(_F.kappa0, ge=1, description="Frames between the deltas.")
+    kappa1: int = Field(_F.kappa1, ge=1, description="Frames each delta spans.")
     frame_period_s: float = Field(
-        1.0 / 30.0, gt=0, description="Nominal period of the cluster stream (s)."
+        _F.frame_period_s, gt=0, description="Nominal period of the cluster stream (s)."
     )
     max_gap_periods: float = Field(
-        2.5, gt=1, description="A longer gap between frames starts a new feature history."
+        _F.max_gap_periods,
+        gt=1,
+        description="A longer gap between frames starts a new feature history.",
     )
     set_threshold: float = Field(
         0.3,
@@ -44,6 +49,11 @@ class PredictorSettings(ServiceSettings):
     robot_state_timeout_s: float = Field(
         0.5, gt=0, description="An older robot state is not used to rank regions (s)."
     )
+
+    @model_validator(mode="after")
+    def _features_make_sense(self) -> PredictorSettings:
+        self.feature_config()  # raises ValueError (exit 2) for an ROI of partial voxels etc.
+        return self
 
     def feature_config(self) -> FeatureConfig:
         return FeatureConfig(

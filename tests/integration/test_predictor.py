@@ -96,10 +96,20 @@ def test_without_a_model_it_says_so_and_publishes_nothing(isolated_session, tmp_
     ):
         for i in range(20):
             publisher.put(encode(clusters_message(CELL, i, i / 30, np.ones((5, 3)))))
-        wait_for(lambda: runtime.counters.get("published.region_prediction") == 0
-                 and runtime.status().notes, 5, "status note")  # fmt: skip
+        wait_for(lambda: runtime.counters.get("received.humans") == 20, 5, "messages received")
         assert "no model at" in runtime.status().notes[0]
+        assert runtime.counters.get("published.region_prediction") == 0
     assert predictions == []
+
+
+def test_empty_and_out_of_view_clusters_are_predicted_on_not_fatal(isolated_session, model_path):
+    far = np.full((50, 3), 9.0)  # all outside the region of interest
+    messages = [clusters_message(CELL, i, i / 30, far if i % 2 else np.zeros((0, 3)))
+                for i in range(15)]  # fmt: skip
+    with predictor_node(isolated_session, model_path) as (runtime, publisher, predictions):
+        publish_in_turn(runtime, publisher, predictions, messages)
+        assert runtime.counters.get("prediction_errors") == 0
+    assert len(predictions) == 15 - FeatureConfig().history_frames + 1
 
 
 def test_a_model_of_other_features_is_refused(isolated_session, model_path, tmp_path):

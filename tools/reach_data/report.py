@@ -175,7 +175,7 @@ def tree_sweep(
     for trees in counts:
         forest = fit_forest(dataset, rows, TrainConfig(**{**asdict(config), "trees": trees}))
         model = RegionModel(forest, features, labelling, no_region_weight)
-        results = trial_results(model, test)
+        curve = accuracy_by_ratio(trial_results(model, test))
         forest.warm_up()
         start = time.perf_counter()
         for x in probe:
@@ -184,8 +184,8 @@ def tree_sweep(
         sweep.append(
             {
                 "trees": trees,
-                "accuracy_at_50pct": accuracy_by_ratio(results)["0.5"],
-                "accuracy_at_40pct": accuracy_by_ratio(results)["0.4"],
+                "accuracy_at_50pct": curve.get("0.5"),
+                "accuracy_at_40pct": curve.get("0.4"),
                 "prediction_ms": per_ms,
             }
         )
