@@ -4,7 +4,8 @@ Consumes, frame after frame, the capture stamp and the points of the worker (eve
 not ruled out as a person) and, when known, the robot's link spheres; produces a `Prediction`:
 the probability of every label of the model (-1 is "no region"), the most probable label,
 and F-PREMO's eq. 2 choice: among the predicted set (the regions at least `set_threshold`
-probable, and the most probable one), the region closest to the robot. Pure: no bus, no
+probable, and the most probable one), the region closest to the robot, measured to the cell's
+region volumes (common/regions.py: the model's labels are those regions). Pure: no bus, no
 clock; the service wires it.
 """
 

@@ -54,7 +54,8 @@ def split_by_trial(dataset: Dataset, config: TrainConfig) -> tuple[np.ndarray, n
 
 
 def summary(dataset: Dataset, train: np.ndarray, test: np.ndarray, model: RegionModel) -> dict:
-    """Counts, and the held-out frames' accuracy with the model's weight on "no region"."""
+    """Counts, and the held-out frames' accuracy with the model's weight on "no region" (the
+    weight itself is chosen on folds of all the recordings, held-out trials included)."""
     labels = [int(v) for v in np.unique(dataset.labels)]
     result = {
         "frames": len(dataset.labels),
