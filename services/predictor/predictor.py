@@ -52,7 +52,7 @@ class RegionPredictor:
     def update(
         self, stamp_s: float, points: NDArray, robot_spheres: NDArray | None = None
     ) -> Prediction | None:
-        """The prediction at this frame, None while the history is too short."""
+        """The prediction at this frame; None while F(t) lacks a frame it needs."""
         start = time.perf_counter()
         frame = occupancy(points, self.model.features)
         voxelised = time.perf_counter()
