@@ -8,10 +8,11 @@ index = (ix * n + iy) * n + iz with ix along the cell's x axis; F(t) is the bloc
 above, 1000 * (k0 + 2) values (4000 with the defaults).
 
 The lags are counted in frames of the nominal frame period and matched by stamp: f(t - j
-frames) is the frame stamped within half a period of t - j periods. When a frame a lag needs
-is missing (a dropped frame), there is no F(t) until it has passed out of the window; a
-stream that stops for longer than `max_gap_periods` periods or goes backwards starts a new
-history. So a feature never mixes frames from either side of a gap.
+frames) is the frame stamped nearest t - j periods, within one period and older than the
+frame of the lag before, so a dropped frame (a loaded sensor fusion skips frame sets) is
+stood in for by its neighbour instead of silencing the predictor. When no frame is that
+close there is no F(t); a stream that stops for longer than `max_gap_periods` periods or goes
+backwards starts a new history. So a feature never mixes frames from either side of a gap.
 
 kappa0 = kappa1 = 3 frames (0.1 s at 30 Hz): our choice, as the paper's table is not to hand;
 with k0 = 2 the features look 0.3 s back, about a quarter of a reach.
@@ -24,6 +25,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+LAG_TOLERANCE_PERIODS = 1.0
 
 
 @dataclass(frozen=True)
@@ -134,20 +137,27 @@ class FeatureHistory:
                 self.gaps += 1
                 self.reset()
         self._frames.append((stamp_s, frame_occupancy))
-        oldest = stamp_s - (self.config.history_frames - 0.5) * period
+        reach = self.config.history_frames - 1 + LAG_TOLERANCE_PERIODS
+        oldest = stamp_s - reach * period - 1e-9
         while self._frames[0][0] < oldest:
             self._frames.popleft()
         history: list[NDArray[np.int8] | None] = [None] * self.config.history_frames
+        newer = np.inf  # each lag's frame must be older than the one before
         for lag in self._lags:
-            history[lag] = self._at(stamp_s - lag * period, period)
-            if history[lag] is None:
+            found = self._at(stamp_s - lag * period, period, newer)
+            if found is None:
                 return None
+            newer, history[lag] = found
         return feature_vector(history, self.config)
 
-    def _at(self, stamp_s: float, period: float) -> NDArray[np.int8] | None:
-        for stamp, frame in reversed(self._frames):
-            if abs(stamp - stamp_s) <= 0.5 * period:
-                return frame
-            if stamp < stamp_s:
-                return None
-        return None
+    def _at(
+        self, stamp_s: float, period: float, newer: float
+    ) -> tuple[float, NDArray[np.int8]] | None:
+        """The frame nearest `stamp_s`, within `LAG_TOLERANCE_PERIODS`, older than `newer`."""
+        best = None
+        for stamp, frame in self._frames:
+            error = abs(stamp - stamp_s)
+            near = error <= LAG_TOLERANCE_PERIODS * period + 1e-9
+            if stamp < newer and near and (best is None or error < best[0]):
+                best = (error, stamp, frame)
+        return None if best is None else (best[1], best[2])

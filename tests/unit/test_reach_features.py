@@ -69,15 +69,30 @@ def test_history_waits_for_enough_frames_and_never_mixes_across_a_gap():
     assert history.gaps == 2
 
 
-def test_a_dropped_frame_withholds_f_until_it_has_left_the_window():
+def test_a_dropped_frame_is_stood_in_for_by_its_neighbour():
+    history = FeatureHistory(SMALL)  # F(t) = [f(t); f(t) - f(t-1); f(t-2) - f(t-3)]
+    frames = {i: np.eye(8, dtype=np.int8)[i] for i in range(8)}
+    for i in range(4):
+        history.push(0.1 * i, frames[i])
+    # Frame 4 never arrives (two periods between stamps, less than the 2.5 of a gap): F(5)
+    # takes frame 3 for t-1 and then must go older: frame 2 cannot be both t-1 and t-2.
+    vector = history.push(0.5, frames[5])
+    assert history.gaps == 0 and vector is not None
+    expected = feature_vector([frames[5], frames[3], frames[2], frames[1]], SMALL)
+    np.testing.assert_array_equal(vector, expected)
+    # With jitter the lags still find their frames.
+    for t in (0.61, 0.7, 0.8):
+        history.push(t, frames[6])
+    assert history.push(0.91, frames[7]) is not None
+
+
+def test_no_frame_near_enough_means_no_features():
     history = FeatureHistory(SMALL)
-    frames = {i: np.full(8, i % 2, np.int8) for i in range(10)}
-    assert [history.push(0.1 * i, frames[i]) is None for i in range(4)] == [True] * 3 + [False]
-    # Frame 4 never arrives: F(5), F(6), F(7) would need it; F(8) does not.
-    assert [history.push(0.1 * i, frames[i]) is None for i in (5, 6, 7, 8)] == [True] * 3 + [False]
+    for t in (0.0, 0.1, 0.2, 0.3):
+        history.push(t, np.ones(8, np.int8))
+    # 0.24 s later: within the gap limit (0.25 s), but nothing within a period of t - 1.
+    assert history.push(0.54, np.ones(8, np.int8)) is None
     assert history.gaps == 0
-    # With jitter inside half a period the lags still find their frames.
-    assert history.push(0.9 + 0.01, frames[9]) is not None
 
 
 def test_bad_feature_settings_are_refused():
