@@ -16,7 +16,7 @@ from common.messages import RegionPrediction
 from common.runtime import ServiceRuntime
 from services.predictor.dataset import frame_table
 from services.predictor.evaluation import distance_ratio
-from services.predictor.features import FeatureConfig
+from services.predictor.features import FeatureConfig, FeatureHistory
 from services.predictor.labelling import LabelConfig
 from services.predictor.service import Predictor
 from services.predictor.settings import PredictorSettings
@@ -54,6 +54,13 @@ def predictor_node(session, model: Path):
         thread.join(5)
 
 
+def complete_features(stamps_s) -> int:
+    """How many frames of an unbroken stream have a complete F(t): one prediction each."""
+    history = FeatureHistory(FeatureConfig())
+    frame = np.zeros(FeatureConfig().n_voxels, np.int8)
+    return sum(history.push(float(t), frame) is not None for t in stamps_s)
+
+
 def handled(runtime: ServiceRuntime, predictions: list) -> int:
     return len(predictions) + runtime.counters.get("warming_up")
 
@@ -74,7 +81,7 @@ def test_names_the_region_of_most_reaches_before_the_hand_arrives(isolated_sessi
     with predictor_node(isolated_session, model_path) as (runtime, publisher, predictions):
         publish_in_turn(runtime, publisher, predictions, messages)
     by_stamp = {p.source_stamp_ns: p for p in predictions}
-    assert len(by_stamp) == recording.n_frames - FeatureConfig().history_frames + 1
+    assert len(by_stamp) == complete_features(recording.stamps_s)
     right = []
     for mark in recording.marks:
         frames = np.flatnonzero((recording.stamps_s >= mark.start_s)
@@ -109,7 +116,7 @@ def test_empty_and_out_of_view_clusters_are_predicted_on_not_fatal(isolated_sess
     with predictor_node(isolated_session, model_path) as (runtime, publisher, predictions):
         publish_in_turn(runtime, publisher, predictions, messages)
         assert runtime.counters.get("prediction_errors") == 0
-    assert len(predictions) == 15 - FeatureConfig().history_frames + 1
+    assert len(predictions) == complete_features(np.arange(15) / 30) > 0
 
 
 def test_a_model_of_other_features_is_refused(isolated_session, model_path, tmp_path):
