@@ -57,11 +57,11 @@ def test_the_recorder_keeps_every_cluster_message_and_mark(isolated_session, tmp
 
     def collected() -> bool:
         recorder.drain(0.05)
-        return recorder.builder.n_frames == 30 and len(recorder.builder.marks) == 1
+        builder = recorder.builder
+        return builder.n_frames == 30 and len(builder.marks) == 1 and recorder.invalid == 1
 
     wait_for(collected, 10, "every message recorded")
     recorder.close()
     recording = Recording.load(recorder.builder.build().save(tmp_path / "session.npz"))
     assert recording.n_frames == 30 and recording.marks[0].region == 2
     assert recording.marks[0].start_s == 10.2 and len(recording.points_at(29)) == 29
-    assert recorder.invalid == 1
