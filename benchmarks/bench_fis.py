@@ -52,22 +52,11 @@ def random_inputs(rng: np.random.Generator, params: FisParams, n: int) -> Inputs
 
 
 def per_call_us(fn: Callable[[float, float, float], object], inputs: Inputs) -> np.ndarray:
-    """Time of each call in microseconds (includes the ~0.1 us of the two clock reads)."""
-    clock = time.perf_counter_ns
-    times = np.empty(len(inputs))
-    for i, (d, v, t) in enumerate(inputs):
-        t0 = clock()
-        fn(d, v, t)
-        times[i] = clock() - t0
-    return times / 1e3
+    return one_core.per_call_s(fn, inputs) * 1e6
 
 
 def block_mean_us(fn: Callable[[float, float, float], object], inputs: Inputs) -> float:
-    """Mean time of one call in microseconds, timing the whole loop (no per-call clock reads)."""
-    t0 = time.perf_counter()
-    for d, v, t in inputs:
-        fn(d, v, t)
-    return (time.perf_counter() - t0) / len(inputs) * 1e6
+    return one_core.block_mean_s(fn, inputs) * 1e6
 
 
 def bench_scalar(fis: RiskFactorFis, inputs: Inputs) -> float:

@@ -62,22 +62,11 @@ def make_data(
 
 
 def per_call_ms(fn: Callable[[np.ndarray], object], samples: np.ndarray) -> np.ndarray:
-    """Time of each call in ms (includes the ~0.1 us of the two clock reads)."""
-    clock = time.perf_counter_ns
-    times = np.empty(len(samples))
-    for i, x in enumerate(samples):
-        t0 = clock()
-        fn(x)
-        times[i] = clock() - t0
-    return times / 1e6
+    return one_core.per_call_s(fn, [(x,) for x in samples]) * 1e3
 
 
 def block_mean_ms(fn: Callable[[np.ndarray], object], samples: np.ndarray) -> float:
-    """Mean time of one call in ms, timing the whole loop (no per-call clock reads)."""
-    t0 = time.perf_counter()
-    for x in samples:
-        fn(x)
-    return (time.perf_counter() - t0) / len(samples) * 1e3
+    return one_core.block_mean_s(fn, [(x,) for x in samples]) * 1e3
 
 
 def train(args: argparse.Namespace) -> tuple[RandomForestClassifier, np.ndarray, np.ndarray]:

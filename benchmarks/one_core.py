@@ -21,6 +21,10 @@ for _var in (
 ):
     os.environ.setdefault(_var, "1")
 
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402  (after the thread settings above)
+
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -33,3 +37,23 @@ def pin() -> int | None:
     core = max(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {core})
     return core
+
+
+def per_call_s(fn, calls) -> np.ndarray:
+    """Time of each call `fn(*args)` for args in `calls`, in seconds (includes the ~0.1 us of
+    the two clock reads)."""
+    clock = time.perf_counter_ns
+    times = np.empty(len(calls))
+    for i, args in enumerate(calls):
+        t0 = clock()
+        fn(*args)
+        times[i] = clock() - t0
+    return times / 1e9
+
+
+def block_mean_s(fn, calls) -> float:
+    """Mean time of one call in seconds, timing the whole loop (no per-call clock reads)."""
+    t0 = time.perf_counter()
+    for args in calls:
+        fn(*args)
+    return (time.perf_counter() - t0) / len(calls)
