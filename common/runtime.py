@@ -204,15 +204,26 @@ class ServiceRuntime:
         self._declared: list[object] = []
         self._status_hooks: list[Callable[[], dict[str, float | int | str | None]]] = []
         self._notes: Callable[[], tuple[str, ...]] = tuple
-        self.state = "running"
-        self._token = self.session.liveliness().declare_token(
-            keys.alive(self.cell, service, settings.instance)
-        )
+        self.state = "starting"
+        self._token: zenoh.LivelinessToken | None = None
         self._status_key = keys.status(self.cell, service, settings.instance)
         self._declared.append(
             self.session.declare_queryable(self._status_key, self._guard(self._on_status))
         )
         log.info("%s/%s up on cell %s", service, settings.instance, self.cell)
+
+    def announce(self) -> None:
+        """Declare the liveliness token: the node is wired, its subscriptions are declared.
+
+        Not at construction: a node may take seconds to build (models, compiled kernels), and
+        whoever waits for the token (a simulator in lockstep, a health check) must then find
+        it listening, not ticks lost to subscriptions not declared yet.
+        """
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                keys.alive(self.cell, self.service, self.settings.instance)
+            )
+            self.state = "running"
 
     # -- streams -----------------------------------------------------------------------------
 
@@ -399,8 +410,9 @@ class ServiceRuntime:
         for entity in reversed(self._declared):
             with contextlib.suppress(Exception):
                 entity.undeclare()  # type: ignore[attr-defined]
-        with contextlib.suppress(Exception):
-            self._token.undeclare()
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
         if self._owns_session:
             self.session.close()
         log.info("%s/%s stopped", self.service, self.settings.instance)
@@ -426,7 +438,9 @@ def run_service(service: str, settings: S, build: Callable[[ServiceRuntime, S], 
     configure_logging(settings.log_level)
     try:
         with ServiceRuntime(service, settings, handle_signals=True) as runtime:
-            build(runtime, settings).run()
+            node = build(runtime, settings)
+            runtime.announce()
+            node.run()
     except SessionStopped:
         log.info("%s stopped before it could connect", service)
     ignore_signals_while_exiting()

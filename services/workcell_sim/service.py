@@ -41,6 +41,8 @@ CAMERA_MODELS = {
     "realsense": "RealSense D435-like stereo depth camera",
     "thermal": "Optris PI 450-like thermal camera",
 }
+# In lockstep, how long an answer to a tick is awaited before the tick is sent again.
+LOCKSTEP_RESEND_S = 0.5
 
 
 def camera_info(cell: str, camera: CameraSpec, seq: int, stamp_ns: int, mounted_with=None):
@@ -99,6 +101,7 @@ class WorkcellSim:
             runtime.publisher(keys.camera_info(cell, info.camera), f"info.{info.camera}").put(info)
         if settings.clock == "lockstep":
             self._clock_pub = runtime.publisher(keys.sim_clock(cell), "sim_clock")
+            self._tick_ns: int | None = None  # the newest tick sent
             self._override = runtime.latest(keys.override(cell), SpeedOverride, "override")
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
@@ -222,7 +225,12 @@ class WorkcellSim:
             self._stop_after_max_steps()
 
     def _tick(self, sim_ns: int) -> None:
-        """Advance the robot to `sim_ns` and wait for its answer (and the override's)."""
+        """Advance the robot to `sim_ns` and wait for its answer (and the override's).
+
+        A tick may be lost (a subscription not routed yet, a stalled peer): while its answer
+        is awaited the newest tick is sent again. The bridge and the FIS take a repeated
+        tick as a question, not a step: the bridge answers with its state at that time.
+        """
         previous = self._robot.peek()
         previous_stamp = -1 if previous is None else previous.stamp_ns
         if self._settings.lockstep_await_override and self._last_frame_stamp_ns >= 0:
@@ -233,24 +241,36 @@ class WorkcellSim:
                     (o := self._override.peek()) is not None and o.source_stamp_ns >= frame_stamp
                 ),
             )
-        override = self._override.peek()
-        self._clock_pub.put(
-            SimClock(cell=self._settings.cell, seq=self._clock_pub.next_seq(), stamp_ns=sim_ns,
-                     source_stamp_ns=sim_ns, step=self._step, sim_time_ns=sim_ns,
-                     override_stamp_ns=None if override is None else override.stamp_ns)
-        )  # fmt: skip
+        self._tick_ns = sim_ns
+        self._clock_pub.put(self._clock_tick(sim_ns))
         self._await("robot state", lambda: _stamp(self._robot.peek()) > previous_stamp)
 
+    def _clock_tick(self, sim_ns: int) -> SimClock:
+        """The tick to `sim_ns`: the one that comes before frame set `sim_ns / period - 1`."""
+        override = self._override.peek()
+        return SimClock(
+            cell=self._settings.cell, seq=self._clock_pub.next_seq(), stamp_ns=sim_ns,
+            source_stamp_ns=sim_ns, step=sim_ns // self._period_ns - 1, sim_time_ns=sim_ns,
+            override_stamp_ns=None if override is None else override.stamp_ns,
+        )  # fmt: skip
+
     def _await(self, what: str, condition) -> None:
-        deadline = time.monotonic() + self._settings.lockstep_timeout_s
+        started = time.monotonic()
+        deadline = started + self._settings.lockstep_timeout_s
+        resend_at = started + LOCKSTEP_RESEND_S
         while not condition():
             if self._runtime.stop_event.is_set():
                 return
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 self._runtime.counters.add("lockstep_timeouts")
                 log.warning("lockstep: no %s after %.1f s, going on", what,
                             self._settings.lockstep_timeout_s)  # fmt: skip
                 return
+            if now > resend_at and self._tick_ns is not None:
+                self._runtime.counters.add("lockstep_resent_ticks")
+                self._clock_pub.put(self._clock_tick(self._tick_ns))
+                resend_at = now + LOCKSTEP_RESEND_S
             self._runtime.stop_event.wait(0.0005)
 
     # -- status -------------------------------------------------------------------------------

@@ -74,8 +74,9 @@ def run_lockstep(seed: int) -> tuple[str, list[float], int]:
     timeouts = sim_runtime.counters.get("lockstep_timeouts")
     # One robot state per tick and one truth per frame set; let the last callbacks land.
     wait_for(lambda: len(states) >= STEPS and len(distances) >= STEPS, 5, "last samples")
-    # Callbacks of different streams may run on different threads: order states by stamp.
-    for state in sorted(states, key=lambda s: s.stamp_ns):
+    # Callbacks of different streams may run on different threads: order states by stamp (a
+    # tick sent again on a slow answer is answered again, with the same state).
+    for state in sorted({s.stamp_ns: s for s in states}.values(), key=lambda s: s.stamp_ns):
         digest.update(state.stamp_ns.to_bytes(8, "little") + state.q.tobytes())
     moved = max(float(np.abs(s.q - states[0].q).max()) for s in states)
     assert moved > 0.01, "the robot should move under the overrides"
@@ -97,3 +98,30 @@ def test_lockstep_is_deterministic_for_a_seed_and_the_robot_moves():
     assert distances_1 == distances_2
     other, _, _ = run_lockstep(seed=6)
     assert other != first
+
+
+def test_a_tick_lost_before_the_bridge_listens_is_sent_again():
+    session = open_session(None)
+    sim_settings = WorkcellSimSettings(
+        cell=CELL, instance="sim", mode="peer", clock="lockstep", seed=3, max_steps=3,
+        worker_delay_s=0.0,
+    )  # fmt: skip
+    rb_settings = RobotBridgeSettings(cell=CELL, instance="rb", mode="peer", clock="lockstep")
+    with (
+        ServiceRuntime("workcell_sim", sim_settings, session=session) as sim_runtime,
+        ServiceRuntime("robot_bridge", rb_settings, session=session) as rb_runtime,
+    ):
+        sim = WorkcellSim(sim_runtime, sim_settings)
+        sim_thread = threading.Thread(target=sim.run, daemon=True)
+        sim_thread.start()
+        # The first tick goes out to nobody; the bridge comes up while it is awaited.
+        wait_for(lambda: sim_runtime.counters.get("published.sim_clock") >= 1, 10, "first tick")
+        bridge = RobotBridge(rb_runtime, rb_settings)
+        rb_thread = threading.Thread(target=bridge.run, daemon=True)
+        rb_thread.start()
+        sim_thread.join(30)
+        assert not sim_thread.is_alive()
+        assert sim_runtime.counters.get("lockstep_resent_ticks") >= 1
+        assert sim_runtime.counters.get("lockstep_timeouts") == 0
+    rb_thread.join(5)
+    session.close()
