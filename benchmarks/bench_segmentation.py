@@ -26,7 +26,6 @@ import numpy as np
 from common.robot_model import sia5d
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
-    DepthIntrinsics,
     foreground_mask,
     pixels_to_cell_points,
     voxel_downsample,
@@ -75,7 +74,7 @@ def main() -> None:
     )
     cell = Workcell(ProceduralEpisodes(args.seed), seed=args.seed)
     spec = cell.rig[0]
-    intrinsics = DepthIntrinsics.from_camera_info(spec.intrinsics)
+    intrinsics = spec.intrinsics
     pose = spec.pose_cell_from_camera
     # Frames are rendered up front so that only segmentation is timed; the worker is at the
     # table from about 8 s into an episode.

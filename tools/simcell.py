@@ -10,7 +10,7 @@ from common.robot_model import RobotModel
 from services.robot_bridge.trajectory import CyclicTask
 from services.sensor_fusion.fusion import Pinhole
 from services.sensor_fusion.pipeline import DepthCamera
-from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
+from services.sensor_fusion.segmentation import BackgroundModel
 from services.workcell_sim.cameras import CameraSpec
 from services.workcell_sim.world import FrameSet, RobotGeometry
 
@@ -47,7 +47,7 @@ def depth_cameras(
             continue
         frames = [f.depth_mm[spec.camera_id] for f in empty_frames]
         cameras[spec.camera_id] = DepthCamera(
-            spec.camera_id, DepthIntrinsics.from_camera_info(spec.intrinsics),
+            spec.camera_id, spec.intrinsics,
             spec.pose_cell_from_camera, BackgroundModel.fit(frames, spec.camera_id),
         )  # fmt: skip
     return cameras

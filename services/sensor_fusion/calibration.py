@@ -23,7 +23,7 @@ from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from services.sensor_fusion.segmentation import Intrinsics
+from common.camera import Intrinsics
 
 FloatArray = NDArray[np.float64]
 

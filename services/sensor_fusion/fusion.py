@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import minimum_filter
 
-from services.sensor_fusion.segmentation import Intrinsics
+from common.camera import Intrinsics
 
 THERMAL_WINDOW_C = (30.0, 40.0)
 DEPTH_WINDOW_M = (0.5, 6.0)

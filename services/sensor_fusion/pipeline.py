@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from common.camera import CameraIntrinsics
 from services.sensor_fusion.closest import ClosestPair, closest_pair
 from services.sensor_fusion.clustering import ClusterTracker, euclidean_clusters
 from services.sensor_fusion.fusion import Pinhole, temperatures_at
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
-    DepthIntrinsics,
     foreground_mask,
     pixels_to_cell_points,
     voxel_downsample,
@@ -57,7 +57,7 @@ class PerceptionConfig:
 @dataclass(frozen=True)
 class DepthCamera:
     camera_id: str
-    intrinsics: DepthIntrinsics
+    intrinsics: CameraIntrinsics
     pose_cell_from_camera: NDArray[np.float64]
     background: BackgroundModel
 

@@ -19,13 +19,13 @@ from __future__ import annotations
 import json
 import warnings
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
-from typing import Protocol
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from common.camera import CameraIntrinsics
 
 FORMAT_NAME = "hrc-background-model"
 FORMAT_VERSION = 1
@@ -45,63 +45,6 @@ _KEY_HALF = 1 << (_KEY_BITS - 1)
 F32 = NDArray[np.float32]
 U16 = NDArray[np.uint16]
 BoolArray = NDArray[np.bool_]
-
-
-class Intrinsics(Protocol):
-    """The six pinhole fields of a `CameraInfo` (or of any camera description)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-
-@dataclass(frozen=True)
-class DepthIntrinsics:
-    """Pinhole intrinsics of a depth camera in pixels; pixel centres at integer (u, v)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0 or self.fx <= 0 or self.fy <= 0:
-            raise ValueError("DepthIntrinsics: sizes and focal lengths must be positive")
-
-    @classmethod
-    def from_camera_info(cls, info: Intrinsics) -> DepthIntrinsics:
-        """From a `CameraInfo` message (or any object with the same six fields)."""
-        return cls(
-            int(info.width), int(info.height),
-            float(info.fx), float(info.fy), float(info.cx), float(info.cy),
-        )  # fmt: skip
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """Image shape (height, width), the numpy order."""
-        return (self.height, self.width)
-
-    def ray_factors(self) -> tuple[F32, F32]:
-        """Read-only (x/z per column (W,), y/z per row (H,)), cached per intrinsics.
-
-        The pinhole ray of pixel (u, v) is (rx[u], ry[v], 1): separable, so two vectors hold
-        every pixel's ray factors at a fraction of an (H, W, 3) image's memory traffic.
-        """
-        return _ray_factors(self)
-
-
-@lru_cache(maxsize=16)
-def _ray_factors(intrinsics: DepthIntrinsics) -> tuple[F32, F32]:
-    rx = ((np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx).astype(np.float32)
-    ry = ((np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy).astype(np.float32)
-    rx.setflags(write=False)
-    ry.setflags(write=False)
-    return rx, ry
 
 
 # ---------------------------------------------------------------------------------------------
@@ -374,7 +317,7 @@ def foreground_mask(
 def pixels_to_cell_points(
     depth_mm: U16,
     mask: BoolArray,
-    intrinsics: DepthIntrinsics,
+    intrinsics: CameraIntrinsics,
     pose_cell_from_camera: ArrayLike,
 ) -> F32:
     """The masked pixels with a reading as (N, 3) float32 points in the cell frame."""

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from common import keys
+from common.camera import CameraIntrinsics
 from common.codec import CodecError, decode
 from common.messages import (
     CameraInfo,
@@ -47,7 +48,7 @@ from services.sensor_fusion.pipeline import (
     PerceptionPipeline,
     thin_points,
 )
-from services.sensor_fusion.segmentation import BackgroundModel, DepthIntrinsics
+from services.sensor_fusion.segmentation import BackgroundModel
 from services.sensor_fusion.settings import SensorFusionSettings
 from services.sensor_fusion.tracking import robot_point_velocity
 from services.sensor_fusion.validation import VerdictBook
@@ -213,7 +214,7 @@ class SensorFusion:
         cameras = {
             c: DepthCamera(
                 c,
-                DepthIntrinsics.from_camera_info(self._infos[c]),
+                CameraIntrinsics.from_camera_info(self._infos[c]),
                 np.asarray(self._infos[c].pose_cell_from_camera),
                 self._backgrounds[c],
             )

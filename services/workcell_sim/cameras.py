@@ -15,7 +15,6 @@ The rig (see `default_camera_rig`):
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from typing import Literal
@@ -23,49 +22,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.camera import CameraIntrinsics
 from common.geometry import FloatArray, invert_transform, look_at, make_transform
 
 CameraKind = Literal["depth", "thermal"]
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixels (no lens distortion: the simulator renders ideal optics)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0 or self.fx <= 0 or self.fy <= 0:
-            raise ValueError("CameraIntrinsics: sizes and focal lengths must be positive")
-
-    @classmethod
-    def from_fov(cls, width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
-        """Square-pixel intrinsics with the given horizontal field of view, centred."""
-        fx = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-        return cls(width, height, fx, fx, (width - 1) / 2.0, (height - 1) / 2.0)
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """Image shape (height, width), the numpy order."""
-        return (self.height, self.width)
-
-    @property
-    def fov_deg(self) -> tuple[float, float]:
-        """Full horizontal and vertical field of view in degrees."""
-        return (
-            math.degrees(2.0 * math.atan(self.width / (2.0 * self.fx))),
-            math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))),
-        )
-
-    @property
-    def matrix(self) -> FloatArray:
-        """The 3x3 camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

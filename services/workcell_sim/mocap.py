@@ -833,6 +833,13 @@ class Placement:
     def shifted(self, delta: ArrayLike) -> Placement:
         return Placement(self.offset + np.asarray(delta, dtype=float), self.rotation)
 
+    def mirrored(self, centre_y: float = STATION_XY[1]) -> Placement:
+        """This placement seen in a mirror on the vertical plane y = `centre_y` (the
+        station's centre line): the same motion made by a person of the other handedness."""
+        flip = np.diag([1.0, -1.0, 1.0])
+        offset = flip @ self.offset + np.array([0.0, 2.0 * centre_y, 0.0])
+        return Placement(offset, flip @ self.rotation)
+
 
 def estimate_table_z(centres: JointCentres) -> float:
     """Table height from the fingertips (or hands) resting on it at the start of the trial."""
@@ -895,7 +902,9 @@ class MocapReplay:
 
     ``placement`` defaults to ``station_placement`` plus, for F/A reaches with
     ``snap=True``, ``snap_to_region``. ``calibration`` defaults to the subject's static trial
-    found next to the trial's file.
+    found next to the trial's file. ``mirrored`` replays the default placement in a mirror
+    (`Placement.mirrored`): the reach of the other hand to the other side; the keypoints keep
+    their recorded names, so ``hand`` is still the moving hand's keypoint.
     """
 
     def __init__(
@@ -906,6 +915,7 @@ class MocapReplay:
         calibration: SubjectCalibration | None = None,
         max_gap_s: float = MAX_GAP_S,
         snap: bool = True,
+        mirrored: bool = False,
     ) -> None:
         if trial.side not in SIDES:
             raise ValueError(f"{trial.info.name}: a replay needs a task trial with a side")
@@ -931,6 +941,8 @@ class MocapReplay:
             if snap and trial.task in ("F", "A"):
                 grip = placement.apply(0.5 * (palm + tip))
                 placement = snap_to_region(placement, grip, self.centres)
+            if mirrored:
+                placement = placement.mirrored()
         self.placement = placement
         self.target = placement.apply(tip)
         recorded = synthesize_pose_frames(self.centres, self.calibration)

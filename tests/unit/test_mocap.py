@@ -15,6 +15,7 @@ from services.workcell_sim.mocap import (
     MocapFormatError,
     MocapReplay,
     MocapTrial,
+    Placement,
     SubjectCalibration,
     fill_gaps,
     find_static,
@@ -167,6 +168,14 @@ def test_binary_file_is_a_format_error(tmp_path):
     path.write_bytes(b"\xff\xfe\x00Tr\x00a\x99\x80")
     with pytest.raises(MocapFormatError, match="UTF-8"):
         read_vicon_csv(path)
+
+
+def test_a_mirrored_placement_reflects_about_the_centre_line():
+    placement = Placement(np.array([0.3, 0.2, -0.7]))
+    points = np.random.default_rng(1).normal(size=(20, 3))
+    plain, mirrored = placement.apply(points), placement.mirrored(centre_y=0.25).apply(points)
+    np.testing.assert_allclose(mirrored[:, [0, 2]], plain[:, [0, 2]])
+    np.testing.assert_allclose(mirrored[:, 1], 0.5 - plain[:, 1])
 
 
 def test_trial_names_and_listing(tmp_path):

@@ -54,6 +54,20 @@ def test_a_ue_adl_forward_reach_is_labelled_with_its_target(recorder):
         np.testing.assert_array_equal(compiled.predict_proba(x), forest.predict_proba(x[None])[0])
 
 
+def test_a_mirrored_trial_is_the_other_hand_reaching_to_the_other_side():
+    path = shared_data("ue_adl", "ADL001", "ADL001AR1.csv")
+    plain, mirrored = ue_adl_episode(path), ue_adl_episode(path, mirrored=True)
+    assert [m.region for m in mirrored.marks] == [UE_ADL_REGIONS[("A", "L")]]
+    assert mirrored.meta["side"] == "L" and mirrored.meta["mirrored"]
+    assert mirrored.marks[0].start_s == plain.marks[0].start_s
+    # Every keypoint at every time is the plain one with y -> 2 y0 - y (y0 = 0 at the station).
+    for t in (0.0, plain.marks[0].start_s, plain.duration_s):
+        a, b = plain.motion.pose_at(t).points, mirrored.motion.pose_at(t).points
+        np.testing.assert_allclose(b, a * [1.0, -1.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(mirrored.meta["target"], np.multiply(plain.meta["target"],
+                                                                   [1.0, -1.0, 1.0]))  # fmt: skip
+
+
 def test_drinking_is_a_motion_to_no_region():
     episode = ue_adl_episode(shared_data("ue_adl", "ADL002", "ADL002DL1.csv"))
     assert [m.region for m in episode.marks] == [-1]

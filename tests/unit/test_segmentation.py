@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import pytest
 
+from common.camera import CameraIntrinsics
 from common.messages import CameraInfo
 from common.robot_model import sia5d
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
-    DepthIntrinsics,
     foreground_mask,
     pixels_to_cell_points,
     voxel_downsample,
@@ -219,15 +219,15 @@ def test_intrinsics_from_camera_info():
         model="Kinect v2-like", width=512, height=424, fx=365.0, fy=366.0, cx=255.5, cy=211.5,
         pose_cell_from_camera=np.eye(4), min_range_m=0.5, max_range_m=4.5, rate_hz=30.0,
     )  # fmt: skip
-    intrinsics = DepthIntrinsics.from_camera_info(info)
-    assert intrinsics == DepthIntrinsics(512, 424, 365.0, 366.0, 255.5, 211.5)
+    intrinsics = CameraIntrinsics.from_camera_info(info)
+    assert intrinsics == CameraIntrinsics(512, 424, 365.0, 366.0, 255.5, 211.5)
     rx, ry = intrinsics.ray_factors()
     assert rx.shape == (512,) and ry.shape == (424,)
     assert intrinsics.ray_factors()[0] is rx  # cached
 
 
 def test_pixels_to_cell_points_hand_computed_pixel():
-    intrinsics = DepthIntrinsics(8, 6, fx=100.0, fy=200.0, cx=3.5, cy=2.5)
+    intrinsics = CameraIntrinsics(8, 6, fx=100.0, fy=200.0, cx=3.5, cy=2.5)
     # Camera at (1, 2, 3), optical axis along cell +x, image x along cell -y, image y along -z.
     pose = np.eye(4)
     pose[:3, :3] = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
@@ -251,7 +251,7 @@ def test_pixels_to_cell_points_matches_simulator_back_projection():
     depth = rng.integers(500, 4500, size=camera.intrinsics.shape).astype(np.uint16)
     mask = rng.random(camera.intrinsics.shape) < 0.1
     points = pixels_to_cell_points(
-        depth, mask, DepthIntrinsics.from_camera_info(camera.intrinsics),
+        depth, mask, camera.intrinsics,
         camera.pose_cell_from_camera,
     )  # fmt: skip
     expected = camera.back_project(depth * 1e-3)[mask]

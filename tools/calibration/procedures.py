@@ -35,7 +35,6 @@ from services.sensor_fusion.calibration import (
 from services.sensor_fusion.clustering import euclidean_clusters
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
-    DepthIntrinsics,
     foreground_mask,
     pixels_to_cell_points,
 )
@@ -70,7 +69,7 @@ class DepthRobotResult:
 
 
 def _camera_points(depth_mm: NDArray[np.uint16], camera: CameraSpec) -> NDArray[np.float32]:
-    intrinsics = DepthIntrinsics.from_camera_info(camera.intrinsics)
+    intrinsics = camera.intrinsics
     return pixels_to_cell_points(depth_mm, depth_mm > 0, intrinsics, np.eye(4))
 
 
@@ -210,7 +209,7 @@ def board_placements(
 def _sphere_centres_in_foreground(
     depth_mm, background: BackgroundModel, camera: CameraSpec, radius_m: float
 ) -> FloatArray:
-    intrinsics = DepthIntrinsics.from_camera_info(camera.intrinsics)
+    intrinsics = camera.intrinsics
     mask = foreground_mask(depth_mm, background, 0.03)
     points = pixels_to_cell_points(depth_mm, mask, intrinsics, np.eye(4)).astype(np.float64)
     if len(points) == 0:

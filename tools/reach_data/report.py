@@ -51,17 +51,25 @@ class Source:
     path: str = ""
     seed: int = 0
     duration_s: float = 40.0
+    mirrored: bool = False  # a UE ADL trial seen in a mirror (training data of the other hand)
 
     @property
     def name(self) -> str:
-        return Path(self.path).stem if self.kind == "ue_adl" else f"seed{self.seed:05d}"
+        if self.kind == "ue_adl":
+            return Path(self.path).stem + ("-mirrored" if self.mirrored else "")
+        return f"seed{self.seed:05d}"
 
 
-def ue_adl_sources(root: str | Path, participants: Sequence[str]) -> list[Source]:
+def ue_adl_sources(
+    root: str | Path, participants: Sequence[str], *, mirrored: bool = False
+) -> list[Source]:
+    """The task trials of `participants`; `mirrored`: each also seen in a mirror."""
     trials = [t for t in list_trials(Path(root), list(participants)) if not t.is_static]
     if not trials:
         raise FileNotFoundError(f"no UE ADL trials of {', '.join(participants)} under {root}")
-    return [Source("ue_adl", str(t.path)) for t in trials if t.task is not None]
+    views = (False, True) if mirrored else (False,)
+    return [Source("ue_adl", str(t.path), mirrored=m)
+            for t in trials if t.task is not None for m in views]  # fmt: skip
 
 
 def procedural_sources(seeds: Sequence[int], duration_s: float = 40.0) -> list[Source]:
@@ -73,8 +81,11 @@ def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -
     if source.kind == "ue_adl":
         st = Path(source.path).stat()
         stamp = f"{st.st_size}:{int(st.st_mtime)}"
+    fields = asdict(source)
+    if not source.mirrored:
+        del fields["mirrored"]  # keys made before the field existed stay valid
     text = json.dumps(
-        [PIPELINE_VERSION, asdict(source), stamp, features.to_dict(), asdict(labelling)],
+        [PIPELINE_VERSION, fields, stamp, features.to_dict(), asdict(labelling)],
         sort_keys=True,
     )
     return hashlib.sha1(text.encode()).hexdigest()[:12]
@@ -88,7 +99,7 @@ def record(source: Source, labelling: LabelConfig | None = None) -> Recording:
     if _RECORDER is None:
         _RECORDER = SimulatedRecorder()
     if source.kind == "ue_adl":
-        return record_ue_adl(_RECORDER, source.path, labelling)
+        return record_ue_adl(_RECORDER, source.path, labelling, mirrored=source.mirrored)
     return _RECORDER.record(procedural_episode(source.seed, source.duration_s))
 
 

@@ -42,6 +42,7 @@ MESSAGE_VOXEL_M = SensorFusionSettings.model_fields["message_voxel_m"].default
 BACKGROUND_FRAMES = 12
 # UE ADL targets as regions: label per (task, side), and the box around a trial's target.
 UE_ADL_REGIONS = {("F", "L"): 0, ("F", "R"): 1, ("A", "L"): 2, ("A", "R"): 3}
+MIRRORED_SIDE = {"L": "R", "R": "L"}
 TARGET_HALF_SIZE_M = (0.05, 0.05, 0.10)
 SETTLED_WINDOW_S = 0.07  # frames this close to the reach's end place its target box
 
@@ -133,18 +134,23 @@ def procedural_episode(seed: int, duration_s: float = 40.0) -> Episode:
     )
 
 
-def ue_adl_episode(path: str | Path) -> Episode:
-    """One UE ADL trial at the station; its reach marked at the detected movement start."""
+def ue_adl_episode(path: str | Path, *, mirrored: bool = False) -> Episode:
+    """One UE ADL trial at the station; its reach marked at the detected movement start.
+
+    `mirrored`: the trial in a mirror on the station's centre line, the reach of the other
+    hand to the other side (a left reach forward becomes a right reach forward)."""
     info = parse_trial_name(path)
-    replay = MocapReplay(read_vicon_csv(path), snap=False)
-    label = UE_ADL_REGIONS.get((info.task, info.side), NO_REGION)
+    replay = MocapReplay(read_vicon_csv(path), snap=False, mirrored=mirrored)
+    side = MIRRORED_SIDE[info.side] if mirrored else info.side
+    label = UE_ADL_REGIONS.get((info.task, side), NO_REGION)
     start_s, end_s = replay.timing.start / replay.rate_hz, replay.timing.end / replay.rate_hz
     meta = {
         "source": "ue_adl",
-        "trial": info.name,
+        "trial": info.name + ("-mirrored" if mirrored else ""),
         "participant": info.subject,
         "task": info.task,
-        "side": info.side,
+        "side": side,
+        "mirrored": mirrored,
         "target": replay.target.tolist(),
         "gaps": replay.gap_report.summary(),
     }
@@ -170,9 +176,13 @@ def settled_target_regions(recording: Recording, labelling: LabelConfig) -> Regi
 
 
 def record_ue_adl(
-    recorder: SimulatedRecorder, path: str | Path, labelling: LabelConfig | None = None
+    recorder: SimulatedRecorder,
+    path: str | Path,
+    labelling: LabelConfig | None = None,
+    *,
+    mirrored: bool = False,
 ) -> Recording:
     """One UE ADL trial through the pipeline, its target box where the hand settles."""
-    recording = recorder.record(ue_adl_episode(path))
+    recording = recorder.record(ue_adl_episode(path, mirrored=mirrored))
     recording.regions = settled_target_regions(recording, labelling or LabelConfig())
     return recording
