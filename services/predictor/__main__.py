@@ -60,11 +60,16 @@ def parser() -> argparse.ArgumentParser:
     record.add_argument(
         "--keyboard", action="store_true", help="mark starts by typing a region number and Enter"
     )
-    record.add_argument("--cell", default="cell1")
-    record.add_argument("--connect", default="", help="zenoh endpoints, comma-separated")
-    record.add_argument("--mode", choices=("client", "peer"), default="client")
-    record.add_argument("--user", default=None)
-    record.add_argument("--password-file", type=Path, default=None)
+    # The session's settings: these flags over the HRC_* variables the services read.
+    record.add_argument("--cell", default=None, help="cell id (default: HRC_CELL or cell1)")
+    record.add_argument(
+        "--connect", default=None, help="zenoh endpoints, comma-separated (HRC_CONNECT)"
+    )
+    record.add_argument("--mode", choices=("client", "peer"), default=None, help="(HRC_MODE)")
+    record.add_argument("--user", default=None, help="router user (HRC_USER)")
+    record.add_argument(
+        "--password-file", type=Path, default=None, help="router password file (HRC_PASSWORD_FILE)"
+    )
 
     train = commands.add_parser("train", help="recordings to a model")
     train.add_argument("recordings", nargs="+", type=Path, help="recording files (.npz)")
@@ -170,13 +175,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     from common.settings import ServiceSettings
     from services.predictor.recorder import record_session
 
-    settings = ServiceSettings(
-        cell=args.cell,
-        connect=[e for e in args.connect.split(",") if e],
-        mode=args.mode,
-        user=args.user,
-        password_file=args.password_file,
-    )
+    flags = {
+        "cell": args.cell,
+        "connect": None if args.connect is None else [e for e in args.connect.split(",") if e],
+        "mode": args.mode,
+        "user": args.user,
+        "password_file": args.password_file,
+    }
+    settings = ServiceSettings(**{k: v for k, v in flags.items() if v is not None})
 
     def progress(elapsed: float, total: float, frames: int, marks: int) -> None:
         sys.stderr.write(
@@ -185,7 +191,12 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     with open_session(settings) as session:
         recording = record_session(
-            session, args.cell, args.duration, args.out, keyboard=args.keyboard, progress=progress
+            session,
+            settings.cell,
+            args.duration,
+            args.out,
+            keyboard=args.keyboard,
+            progress=progress,
         )
     sys.stderr.write("\n")
     print(f"{args.out}: {recording.n_frames} frames, {len(recording.marks)} start marks")
