@@ -78,10 +78,11 @@ def procedural_sources(seeds: Sequence[int], duration_s: float = 40.0) -> list[S
 
 def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -> str:
     stamp = ""
+    fields = asdict(source)
     if source.kind == "ue_adl":
         st = Path(source.path).stat()
         stamp = f"{st.st_size}:{int(st.st_mtime)}"
-    fields = asdict(source)
+        fields["path"] = str(Path(source.path).resolve())  # the same file by any path
     if not source.mirrored:
         del fields["mirrored"]  # keys made before the field existed stay valid
     text = json.dumps(
