@@ -35,8 +35,10 @@ class FeatureConfig:
     roi_size_m: float = 1.0
     voxel_m: float = 0.1
     k0: int = 2
-    kappa0: int = 3  # frames between the deltas' later ends
-    kappa1: int = 3  # frames each delta spans
+    # Frames between the deltas' later ends, and frames each delta spans: 0.2 s at 30 Hz,
+    # chosen among 0.1, 0.2 and 0.33 s by holding out each UE ADL participant in turn.
+    kappa0: int = 6
+    kappa1: int = 6
     frame_period_s: float = 1.0 / 30.0
     max_gap_periods: float = 2.5
 
@@ -65,6 +67,12 @@ class FeatureConfig:
     def history_frames(self) -> int:
         """Frames F(t) looks at, t included."""
         return self.k0 * self.kappa0 + self.kappa1 + 1
+
+    def occupancy_settings(self) -> dict:
+        """The settings f(t) depends on (what a frame's occupancy was made with); the
+        temporal ones (k0, kappa, the frame period) only combine frames."""
+        return {"roi_min_m": list(self.roi_min_m), "roi_size_m": self.roi_size_m,
+                "voxel_m": self.voxel_m}  # fmt: skip
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

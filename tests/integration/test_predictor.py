@@ -112,11 +112,11 @@ def test_without_a_model_it_says_so_and_publishes_nothing(isolated_session, tmp_
 def test_empty_and_out_of_view_clusters_are_predicted_on_not_fatal(isolated_session, model_path):
     far = np.full((50, 3), 9.0)  # all outside the region of interest
     messages = [clusters_message(CELL, i, i / 30, far if i % 2 else np.zeros((0, 3)))
-                for i in range(15)]  # fmt: skip
+                for i in range(30)]  # fmt: skip
     with predictor_node(isolated_session, model_path) as (runtime, publisher, predictions):
         publish_in_turn(runtime, publisher, predictions, messages)
         assert runtime.counters.get("prediction_errors") == 0
-    assert len(predictions) == complete_features(np.arange(15) / 30) > 0
+    assert len(predictions) == complete_features(np.arange(30) / 30) > 0
 
 
 def test_a_model_of_other_features_is_refused(isolated_session, model_path, tmp_path):
@@ -127,5 +127,5 @@ def test_a_model_of_other_features_is_refused(isolated_session, model_path, tmp_
     path = other.save(tmp_path / "other.npz")
     with predictor_node(isolated_session, path) as (runtime, _, predictions):
         notes = runtime.status().notes
-    assert "unusable model" in notes[0] and "kappa0: model 4 != running 3" in notes[0]
+    assert "unusable model" in notes[0] and "kappa0: model 4 != running 6" in notes[0]
     assert predictions == []

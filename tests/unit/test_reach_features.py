@@ -25,7 +25,7 @@ def voxel_centre(ix: int, iy: int, iz: int, config: FeatureConfig = SMALL) -> li
 def test_default_layout_sizes():
     config = FeatureConfig()
     assert (config.grid, config.n_voxels, config.n_features) == (10, 1000, 4000)
-    assert config.history_frames == 2 * 3 + 3 + 1
+    assert config.history_frames == 2 * 6 + 6 + 1
 
 
 def test_occupancy_index_is_x_major_and_ignores_points_outside():

@@ -1,10 +1,10 @@
 """Simulated reach data sets, training on them, and the evaluation report (figs. 10-12).
 
 Consumes UE ADL trial files or procedural seeds; produces frame tables (cached under
-`cache_dir`, keyed by the feature and label settings, so a second evaluation reuses the
-rendering), models, and the report: a JSON file and PNG plots of accuracy against the
-normalised distance ratio (fig. 10), time per stage (fig. 11) and accuracy and prediction
-time against the number of trees (fig. 12).
+`cache_dir`, keyed by the source, the voxel grid and the label settings, so a second
+evaluation reuses the rendering), models, and the report: a JSON file and PNG plots of
+accuracy against the normalised distance ratio (fig. 10), time per stage (fig. 11) and
+accuracy and prediction time against the number of trees (fig. 12).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -
     if not source.mirrored:
         del fields["mirrored"]  # keys made before the field existed stay valid
     text = json.dumps(
-        [PIPELINE_VERSION, fields, stamp, features.to_dict(), asdict(labelling)],
+        [PIPELINE_VERSION, fields, stamp, features.occupancy_settings(), asdict(labelling)],
         sort_keys=True,
     )
     return hashlib.sha1(text.encode()).hexdigest()[:12]
@@ -278,7 +278,8 @@ def markdown(report: dict) -> str:
     lines = [
         "# Reach-region prediction: evaluation", "",
         f"Data: {report.get('data')}; trained on {training['frames']} frames of "
-        f"{training['trials']} trials ({', '.join(report.get('train_participants', []))}), "
+        f"{training['trials']} trials ({', '.join(report.get('train_participants', []))}"
+        f"{', each also mirrored' if report.get('mirrored_training_trials') else ''}), "
         f"{training['trees']} trees, weight on P(-1) {training['no_region_weight']}.", "",
         "| test participant | trials | correct from the first 40 % | 50 % |", "|---|---|---|---|",
     ]  # fmt: skip
