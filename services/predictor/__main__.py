@@ -106,7 +106,11 @@ def parser() -> argparse.ArgumentParser:
 
     default = commands.add_parser("default-model", help="the model of the default cell")
     default.add_argument("--out", type=Path, default=DEFAULT_MODEL)
-    default.add_argument("--if-missing", action="store_true", help="do nothing if it exists")
+    default.add_argument(
+        "--if-missing",
+        action="store_true",
+        help="do nothing if it exists and suits the predictor's settings",
+    )
     default.add_argument(
         "--episodes",
         type=int,
@@ -299,8 +303,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_default_model(args: argparse.Namespace) -> int:
     if args.if_missing and args.out.exists():
-        print(f"{args.out} exists")
-        return 0
+        from services.predictor.model import ModelError, RegionModel
+
+        try:
+            RegionModel.load(args.out, expected=service_features())
+            print(f"{args.out} exists and suits the predictor's settings")
+            return 0
+        except ModelError as error:
+            print(f"{args.out} is not usable ({error}): making it again")
     from services.predictor.training import calibration_folds, train_model
     from tools.progress import print_progress
     from tools.reach_data import report as reports

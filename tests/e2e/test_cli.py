@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -50,8 +51,7 @@ def test_mocap_without_data_exits_2(tmp_path):
     assert "motion capture folder" in result.stderr
 
 
-def test_predictor_trains_a_model_from_a_recording_file(tmp_path):
-    from services.predictor.model import RegionModel
+def _run_train(tmp_path) -> Path:
     from tests.reach_fixtures import synthetic_recording
 
     recording = synthetic_recording(7, 20.0).save(tmp_path / "session.npz")
@@ -59,7 +59,31 @@ def test_predictor_trains_a_model_from_a_recording_file(tmp_path):
                   str(tmp_path / "m.npz"), "--trees", "5", "--jobs", "1")  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert '"frames"' in result.stdout and "model written" in result.stdout
-    assert RegionModel.load(tmp_path / "m.npz").forest.n_trees == 5
+    return tmp_path / "m.npz"
+
+
+def test_predictor_trains_a_model_from_a_recording_file(tmp_path):
+    from services.predictor.model import RegionModel
+
+    assert RegionModel.load(_run_train(tmp_path)).forest.n_trees == 5
+
+
+def test_default_model_if_missing_keeps_a_usable_model_and_remakes_another(tmp_path):
+    from dataclasses import replace
+
+    from services.predictor.features import FeatureConfig
+    from services.predictor.model import RegionModel
+
+    model = RegionModel.load(_run_train(tmp_path))
+    usable = model.save(tmp_path / "usable.npz")
+    result = _run("services.predictor", "default-model", "--if-missing", "--out", str(usable))
+    assert result.returncode == 0 and "suits the predictor's settings" in result.stdout
+    stale = replace(model, features=FeatureConfig(kappa0=2)).save(tmp_path / "stale.npz")
+    # Zero episodes: the remaking fails at once, after saying why it was needed.
+    result = _run("services.predictor", "default-model", "--if-missing", "--out", str(stale),
+                  "--episodes", "0")  # fmt: skip
+    assert "is not usable" in result.stdout and "kappa0: model 2" in result.stdout
+    assert result.returncode == 2
 
 
 def test_predictor_commands_fail_clearly(tmp_path):
