@@ -42,7 +42,10 @@ class WorkcellSimSettings(ServiceSettings):
         False, description="In lockstep, also wait for the override computed from each frame set."
     )
     lockstep_timeout_s: float = Field(
-        5.0, gt=0, description="In lockstep, give up waiting for an answer after this long (s)."
+        5.0,
+        gt=0,
+        description="In lockstep, give up waiting for an answer after this long (s); the tick "
+        "is sent again every 0.5 s meanwhile.",
     )
     max_steps: int = Field(
         0, ge=0, description="Stop after this many frame sets (0: run until stopped)."
