@@ -275,11 +275,13 @@ def markdown(report: dict) -> str:
         return "-" if v is None else f"{100 * v:.1f}"
 
     training = report["training"]
+    people = ", ".join(report.get("train_participants", []))
+    if people and report.get("mirrored_training_trials"):
+        people += ", each trial also mirrored"
     lines = [
         "# Reach-region prediction: evaluation", "",
         f"Data: {report.get('data')}; trained on {training['frames']} frames of "
-        f"{training['trials']} trials ({', '.join(report.get('train_participants', []))}"
-        f"{', each also mirrored' if report.get('mirrored_training_trials') else ''}), "
+        f"{training['trials']} trials{f' ({people})' if people else ''}, "
         f"{training['trees']} trees, weight on P(-1) {training['no_region_weight']}.", "",
         "| test participant | trials | correct from the first 40 % | 50 % |", "|---|---|---|---|",
     ]  # fmt: skip
