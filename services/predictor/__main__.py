@@ -88,11 +88,12 @@ def parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--test", default="ADL004", help="participants to test on")
     evaluate.add_argument(
-        "--mirror",
+        "--augment",
         action=argparse.BooleanOptionalAction,
         default=True,
         help="with --ue-adl: train also on every training trial seen in a mirror (the other "
-        "hand to the other side: twice the people to learn from); tests are never mirrored",
+        "hand to the other side) and by a person 8 %% smaller and, mirrored, 8 %% larger; "
+        "test trials are only ever replayed as recorded",
     )
     evaluate.add_argument(
         "--sim-episodes",
@@ -257,14 +258,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             raise ValueError(
                 f"participants both trained and tested on: {set(train_ids) & set(test_ids)}"
             )
-        train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, mirrored=args.mirror)
+        train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, augmented=args.augment)
         test_sources = reports.ue_adl_sources(args.ue_adl, test_ids)
         info = {
             "data": "ue_adl",
             "root": str(args.ue_adl),
             "train_participants": train_ids,
             "test_participants": test_ids,
-            "mirrored_training_trials": args.mirror,
+            "augmented_training_trials": args.augment,
         }
     else:
         sources = reports.procedural_sources(range(1000, 1000 + args.sim_episodes), EPISODE_S)

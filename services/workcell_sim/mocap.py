@@ -904,7 +904,8 @@ class MocapReplay:
     ``snap=True``, ``snap_to_region``. ``calibration`` defaults to the subject's static trial
     found next to the trial's file. ``mirrored`` replays the default placement in a mirror
     (`Placement.mirrored`): the reach of the other hand to the other side; the keypoints keep
-    their recorded names, so ``hand`` is still the moving hand's keypoint.
+    their recorded names, so ``hand`` is still the moving hand's keypoint. ``scale`` replays
+    a person that much larger (or smaller), scaled about the resting hands' midpoint.
     """
 
     def __init__(
@@ -916,6 +917,7 @@ class MocapReplay:
         max_gap_s: float = MAX_GAP_S,
         snap: bool = True,
         mirrored: bool = False,
+        scale: float = 1.0,
     ) -> None:
         if trial.side not in SIDES:
             raise ValueError(f"{trial.info.name}: a replay needs a task trial with a side")
@@ -949,10 +951,21 @@ class MocapReplay:
         # What gap filling left (trial ends, long gaps) is bridged so every frame is a pose.
         self.poses = _bridge_nan(placement.apply(recorded))
         self.dims = measured_dimensions(self.centres)
+        if scale != 1.0:
+            self._rescale(scale)
         region = region_of(self.target) if trial.task in ("F", "A") else -1
         self.truth = ReachTruth(
             region, self.timing.start / trial.rate_hz, self.timing.end / trial.rate_hz, self.hand
         )
+
+    def _rescale(self, scale: float) -> None:
+        """A geometrically similar person: every pose scaled about the midpoint of the
+        resting hands, so they still rest on the table."""
+        rest = 0.5 * sum(_rest_point(self.centres[f"{s}_hand"], self.rate_hz) for s in "lr")
+        centre = self.placement.apply(rest)
+        self.poses = centre + scale * (self.poses - centre)
+        self.target = centre + scale * (self.target - centre)
+        self.dims = self.dims.scaled(scale)
 
     @property
     def rate_hz(self) -> float:

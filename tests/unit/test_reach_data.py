@@ -10,7 +10,9 @@ from services.predictor.dataset import frame_table, table_features
 from services.predictor.features import FeatureConfig
 from services.predictor.forest import CompiledForest
 from services.predictor.labelling import LabelConfig
+from services.workcell_sim.body import KEYPOINT_INDEX
 from tests.conftest import shared_data
+from tools.reach_data.report import AUGMENTED_VIEWS, cache_key, ue_adl_sources
 from tools.reach_data.simulate import (
     UE_ADL_REGIONS,
     SimulatedRecorder,
@@ -66,6 +68,42 @@ def test_a_mirrored_trial_is_the_other_hand_reaching_to_the_other_side():
         np.testing.assert_allclose(b, a * [1.0, -1.0, 1.0], atol=1e-9)
     np.testing.assert_allclose(mirrored.meta["target"], np.multiply(plain.meta["target"],
                                                                    [1.0, -1.0, 1.0]))  # fmt: skip
+
+
+def test_a_rescaled_trial_is_a_similar_person_about_the_resting_hands():
+    path = shared_data("ue_adl", "ADL003", "ADL003FL1.csv")
+    plain, larger = ue_adl_episode(path), ue_adl_episode(path, scale=1.08)
+    assert larger.marks == plain.marks and larger.meta["trial"] == "ADL003FL1-x1.08"
+    assert larger.motion.dims.forearm_length == pytest.approx(
+        1.08 * plain.motion.dims.forearm_length
+    )
+    # larger = c + 1.08 (plain - c) for one fixed point c, every keypoint at every time.
+    centres = [
+        (larger.motion.pose_at(t).points - 1.08 * plain.motion.pose_at(t).points) / (1 - 1.08)
+        for t in (0.0, plain.marks[0].start_s + 0.3, plain.duration_s)
+    ]
+    np.testing.assert_allclose(np.vstack(centres), np.broadcast_to(centres[0][0], (36, 3)),
+                               atol=1e-9)  # fmt: skip
+    hands = plain.motion.pose_at(0.0).points[[KEYPOINT_INDEX["l_hand"], KEYPOINT_INDEX["r_hand"]]]
+    assert np.linalg.norm(centres[0][0] - hands.mean(axis=0)) < 0.03
+
+
+def test_augmented_sources_are_each_trial_in_four_views_with_their_own_cache_keys(tmp_path):
+    for name in ("ADL009FL1.csv", "ADL009DR2.csv", "ADL009_static.csv"):
+        (tmp_path / name).write_text("")
+    plain = ue_adl_sources(tmp_path, ["ADL009"])
+    augmented = ue_adl_sources(tmp_path, ["ADL009"], augmented=True)
+    assert len(plain) == 2 and len(augmented) == 2 * len(AUGMENTED_VIEWS)
+    assert plain == [s for s in augmented if not s.mirrored and s.scale == 1.0]
+    names = {s.name for s in augmented}
+    assert len(names) == len(augmented) and "ADL009FL1-mirrored-x1.08" in names
+    keys = {cache_key(s, FeatureConfig(), LabelConfig()) for s in augmented}
+    assert len(keys) == len(augmented)
+    # The temporal feature settings do not change what a table holds, nor its key.
+    other = FeatureConfig(kappa0=2, kappa1=2)
+    assert cache_key(plain[0], other, LabelConfig()) == cache_key(
+        plain[0], FeatureConfig(), LabelConfig()
+    )
 
 
 def test_drinking_is_a_motion_to_no_region():

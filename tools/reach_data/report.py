@@ -35,7 +35,12 @@ from services.predictor.predictor import RegionPredictor
 from services.predictor.recording import Recording
 from services.predictor.training import TrainConfig, calibration_folds, fit_forest, train_model
 from services.workcell_sim.mocap import list_trials
-from tools.reach_data.simulate import SimulatedRecorder, procedural_episode, record_ue_adl
+from tools.reach_data.simulate import (
+    SimulatedRecorder,
+    procedural_episode,
+    record_ue_adl,
+    view_suffix,
+)
 
 log = logging.getLogger(__name__)
 PIPELINE_VERSION = 4  # bump when the simulator or perception changes what a table holds
@@ -52,24 +57,31 @@ class Source:
     seed: int = 0
     duration_s: float = 40.0
     mirrored: bool = False  # a UE ADL trial seen in a mirror (training data of the other hand)
+    scale: float = 1.0  # a UE ADL trial by a person this much larger (training data)
 
     @property
     def name(self) -> str:
         if self.kind == "ue_adl":
-            return Path(self.path).stem + ("-mirrored" if self.mirrored else "")
+            return Path(self.path).stem + view_suffix(self.mirrored, self.scale)
         return f"seed{self.seed:05d}"
 
 
+# Training copies of every UE ADL trial: (mirrored, scale). Each trial also by a person of the
+# other handedness, and by a person 8 % smaller and (mirrored) one 8 % larger: three people
+# taught little about a fourth of another size and stance.
+AUGMENTED_VIEWS = ((False, 1.0), (True, 1.0), (False, 0.92), (True, 1.08))
+
+
 def ue_adl_sources(
-    root: str | Path, participants: Sequence[str], *, mirrored: bool = False
+    root: str | Path, participants: Sequence[str], *, augmented: bool = False
 ) -> list[Source]:
-    """The task trials of `participants`; `mirrored`: each also seen in a mirror."""
+    """The task trials of `participants`; `augmented`: each also in `AUGMENTED_VIEWS`."""
     trials = [t for t in list_trials(Path(root), list(participants)) if not t.is_static]
     if not trials:
         raise FileNotFoundError(f"no UE ADL trials of {', '.join(participants)} under {root}")
-    views = (False, True) if mirrored else (False,)
-    return [Source("ue_adl", str(t.path), mirrored=m)
-            for t in trials if t.task is not None for m in views]  # fmt: skip
+    views = AUGMENTED_VIEWS if augmented else AUGMENTED_VIEWS[:1]
+    return [Source("ue_adl", str(t.path), mirrored=m, scale=k)
+            for t in trials if t.task is not None for m, k in views]  # fmt: skip
 
 
 def procedural_sources(seeds: Sequence[int], duration_s: float = 40.0) -> list[Source]:
@@ -83,8 +95,9 @@ def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -
         st = Path(source.path).stat()
         stamp = f"{st.st_size}:{int(st.st_mtime)}"
         fields["path"] = str(Path(source.path).resolve())  # the same file by any path
-    if not source.mirrored:
-        del fields["mirrored"]  # keys made before the field existed stay valid
+    for name, default in (("mirrored", False), ("scale", 1.0)):
+        if fields[name] == default:
+            del fields[name]  # keys made before the field existed stay valid
     text = json.dumps(
         [PIPELINE_VERSION, fields, stamp, features.occupancy_settings(), asdict(labelling)],
         sort_keys=True,
@@ -100,7 +113,9 @@ def record(source: Source, labelling: LabelConfig | None = None) -> Recording:
     if _RECORDER is None:
         _RECORDER = SimulatedRecorder()
     if source.kind == "ue_adl":
-        return record_ue_adl(_RECORDER, source.path, labelling, mirrored=source.mirrored)
+        return record_ue_adl(
+            _RECORDER, source.path, labelling, mirrored=source.mirrored, scale=source.scale
+        )
     return _RECORDER.record(procedural_episode(source.seed, source.duration_s))
 
 
@@ -276,8 +291,8 @@ def markdown(report: dict) -> str:
 
     training = report["training"]
     people = ", ".join(report.get("train_participants", []))
-    if people and report.get("mirrored_training_trials"):
-        people += ", each trial also mirrored"
+    if people and report.get("augmented_training_trials"):
+        people += ", each trial also mirrored and rescaled"
     lines = [
         "# Reach-region prediction: evaluation", "",
         f"Data: {report.get('data')}; trained on {training['frames']} frames of "

@@ -134,23 +134,25 @@ def procedural_episode(seed: int, duration_s: float = 40.0) -> Episode:
     )
 
 
-def ue_adl_episode(path: str | Path, *, mirrored: bool = False) -> Episode:
+def ue_adl_episode(path: str | Path, *, mirrored: bool = False, scale: float = 1.0) -> Episode:
     """One UE ADL trial at the station; its reach marked at the detected movement start.
 
     `mirrored`: the trial in a mirror on the station's centre line, the reach of the other
-    hand to the other side (a left reach forward becomes a right reach forward)."""
+    hand to the other side (a left reach forward becomes a right reach forward). `scale`: by
+    a person that much larger or smaller (about the resting hands)."""
     info = parse_trial_name(path)
-    replay = MocapReplay(read_vicon_csv(path), snap=False, mirrored=mirrored)
+    replay = MocapReplay(read_vicon_csv(path), snap=False, mirrored=mirrored, scale=scale)
     side = MIRRORED_SIDE[info.side] if mirrored else info.side
     label = UE_ADL_REGIONS.get((info.task, side), NO_REGION)
     start_s, end_s = replay.timing.start / replay.rate_hz, replay.timing.end / replay.rate_hz
     meta = {
         "source": "ue_adl",
-        "trial": info.name + ("-mirrored" if mirrored else ""),
+        "trial": info.name + view_suffix(mirrored, scale),
         "participant": info.subject,
         "task": info.task,
         "side": side,
         "mirrored": mirrored,
+        "scale": scale,
         "target": replay.target.tolist(),
         "gaps": replay.gap_report.summary(),
     }
@@ -158,6 +160,11 @@ def ue_adl_episode(path: str | Path, *, mirrored: bool = False) -> Episode:
         replay, replay.duration, (ReachMark(start_s, label, end_s),), {start_s: replay.hand}, {},
         meta,
     )  # fmt: skip
+
+
+def view_suffix(mirrored: bool, scale: float) -> str:
+    """What a trial's name gets for a replay other than as recorded."""
+    return ("-mirrored" if mirrored else "") + ("" if scale == 1.0 else f"-x{scale:g}")
 
 
 def settled_target_regions(recording: Recording, labelling: LabelConfig) -> RegionVolumes:
@@ -181,8 +188,9 @@ def record_ue_adl(
     labelling: LabelConfig | None = None,
     *,
     mirrored: bool = False,
+    scale: float = 1.0,
 ) -> Recording:
     """One UE ADL trial through the pipeline, its target box where the hand settles."""
-    recording = recorder.record(ue_adl_episode(path, mirrored=mirrored))
+    recording = recorder.record(ue_adl_episode(path, mirrored=mirrored, scale=scale))
     recording.regions = settled_target_regions(recording, labelling or LabelConfig())
     return recording
