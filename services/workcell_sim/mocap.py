@@ -855,10 +855,14 @@ def _rest_point(points: Array, rate_hz: float) -> Array:
     return np.nanmedian(points[: _rest_frames(rate_hz)], axis=0)
 
 
+def _resting_hands_midpoint(centres: JointCentres) -> Array:
+    """Between the palm centres at rest, before the reach (recorded frame)."""
+    return 0.5 * sum(_rest_point(centres[f"{s}_hand"], centres.rate_hz) for s in "lr")
+
+
 def station_placement(centres: JointCentres) -> Placement:
     """Hands' rest position onto the worker's rest line, the table onto the table top."""
-    rest = 0.5 * sum(_rest_point(centres[f"{s}_hand"], centres.rate_hz) for s in "lr")
-    rotated = RECORDED_TO_CELL @ rest
+    rotated = RECORDED_TO_CELL @ _resting_hands_midpoint(centres)
     target = np.array([REST_HAND_X, STATION_XY[1], 0.0])
     offset = target - rotated
     offset[2] = -estimate_table_z(centres)
@@ -961,8 +965,7 @@ class MocapReplay:
     def _rescale(self, scale: float) -> None:
         """A geometrically similar person: every pose scaled about the midpoint of the
         resting hands, so they still rest on the table."""
-        rest = 0.5 * sum(_rest_point(self.centres[f"{s}_hand"], self.rate_hz) for s in "lr")
-        centre = self.placement.apply(rest)
+        centre = self.placement.apply(_resting_hands_midpoint(self.centres))
         self.poses = centre + scale * (self.poses - centre)
         self.target = centre + scale * (self.target - centre)
         self.dims = self.dims.scaled(scale)
