@@ -258,7 +258,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             raise ValueError(
                 f"participants both trained and tested on: {set(train_ids) & set(test_ids)}"
             )
-        train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, augmented=args.augment)
+        views = reports.AUGMENTED_VIEWS if args.augment else reports.AS_RECORDED
+        train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, views)
         test_sources = reports.ue_adl_sources(args.ue_adl, test_ids)
         info = {
             "data": "ue_adl",

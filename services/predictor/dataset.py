@@ -9,7 +9,7 @@ gone), so evaluations cache them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +97,47 @@ def frame_table(
         reaches,
         recording.truth_hand,
         dict(recording.meta),
+    )
+
+
+def retimed(table: FrameTable, tempo: float, period_s: float) -> FrameTable:
+    """The recording as if its motion had gone `tempo` times as fast, seen at the same frame
+    rate: frame j is the recorded frame nearest to `j * tempo` periods after the first, marks
+    and reach ends are brought forward in step, labels go with their frames. Training data
+    for people who move faster or slower than the ones recorded. A gap in the recording stays
+    a gap: where no recorded frame is within half a period, there is no frame."""
+    if tempo <= 0:
+        raise ValueError(f"tempo must be positive, got {tempo}")
+    if tempo == 1.0 or table.n_frames == 0:
+        return table
+    first = float(table.stamps_s[0])
+    count = int(np.floor((table.stamps_s[-1] - first) / (period_s * tempo) + 1e-9)) + 1
+    wanted = first + np.arange(count) * period_s * tempo
+    after = np.clip(np.searchsorted(table.stamps_s, wanted), 1, max(table.n_frames - 1, 1))
+    before = after - 1
+    nearest = np.where(
+        np.abs(table.stamps_s[after] - wanted) < np.abs(wanted - table.stamps_s[before]),
+        after,
+        before,
+    )
+    kept = np.abs(table.stamps_s[nearest] - wanted) <= period_s / 2 + 1e-9
+    frames, stamps = nearest[kept], first + np.flatnonzero(kept) * period_s
+
+    def moved(t: float | None) -> float | None:
+        return None if t is None else first + (t - first) / tempo
+
+    marks = tuple(ReachMark(moved(m.start_s), m.region, moved(m.end_s)) for m in table.marks)
+    starts = np.array([m.start_s for m in marks])
+    return FrameTable(
+        stamps_s=stamps,
+        occupancy=table.occupancy[frames],
+        hands=table.hands[frames],
+        labels=table.labels[frames],
+        reach_index=(np.searchsorted(starts, stamps, side="right") - 1).astype(np.int64),
+        marks=marks,
+        reaches=[replace(r, start_s=moved(r.start_s), end_s=moved(r.end_s)) for r in table.reaches],
+        truth_hand=None if table.truth_hand is None else table.truth_hand[frames],
+        meta={**table.meta, "tempo": tempo},
     )
 
 

@@ -14,8 +14,9 @@ stood in for by its neighbour instead of silencing the predictor. When no frame 
 close there is no F(t); a stream that stops for longer than `max_gap_periods` periods or goes
 backwards starts a new history. So a feature never mixes frames from either side of a gap.
 
-kappa0 = kappa1 = 3 frames (0.1 s at 30 Hz): our choice, as the paper's table is not to hand;
-with k0 = 2 the features look 0.3 s back, about a quarter of a reach.
+kappa0 = kappa1 = 6 frames (0.2 s at 30 Hz): our choice, as the paper's table is not to hand
+(chosen among 0.1, 0.2 and 0.33 s on the training participants alone); with k0 = 2 the
+features look 0.6 s back, about as long as a reach.
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from sklearn.ensemble import RandomForestClassifier
@@ -92,7 +94,7 @@ def test_augmented_sources_are_each_trial_in_four_views_with_their_own_cache_key
     for name in ("ADL009FL1.csv", "ADL009DR2.csv", "ADL009_static.csv"):
         (tmp_path / name).write_text("")
     plain = ue_adl_sources(tmp_path, ["ADL009"])
-    augmented = ue_adl_sources(tmp_path, ["ADL009"], augmented=True)
+    augmented = ue_adl_sources(tmp_path, ["ADL009"], AUGMENTED_VIEWS)
     assert len(plain) == 2 and len(augmented) == 2 * len(AUGMENTED_VIEWS)
     assert plain == [s for s in augmented if not s.mirrored and s.scale == 1.0]
     names = {s.name for s in augmented}
@@ -104,6 +106,17 @@ def test_augmented_sources_are_each_trial_in_four_views_with_their_own_cache_key
     assert cache_key(plain[0], other, LabelConfig()) == cache_key(
         plain[0], FeatureConfig(), LabelConfig()
     )
+
+
+def test_a_cache_key_follows_the_trial_file_s_content_not_its_times(tmp_path):
+    trial = tmp_path / "ADL009FL1.csv"
+    trial.write_text("frame,x\n0,1\n")
+    (source,) = ue_adl_sources(tmp_path, ["ADL009"])
+    key = cache_key(source, FeatureConfig(), LabelConfig())
+    os.utime(trial, (1e9, 1e9))  # the data provided anew, as each machine gets it
+    assert cache_key(source, FeatureConfig(), LabelConfig()) == key
+    trial.write_text("frame,x\n0,2\n")
+    assert cache_key(source, FeatureConfig(), LabelConfig()) != key
 
 
 def test_drinking_is_a_motion_to_no_region():

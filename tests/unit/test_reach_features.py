@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from services.predictor.dataset import FrameTable, retimed
 from services.predictor.features import (
     FeatureConfig,
     FeatureHistory,
     feature_vector,
     occupancy,
 )
-from services.predictor.labelling import LabelConfig, label_frames
+from services.predictor.labelling import LabelConfig, Reach, label_frames
 from services.predictor.recording import ReachMark, Recording, RecordingBuilder, RecordingError
 
 SMALL = FeatureConfig(roi_min_m=(0.0, 0.0, 0.0), roi_size_m=0.2, voxel_m=0.1, k0=1, kappa0=2,
@@ -154,3 +155,48 @@ def test_recording_round_trip_and_corrupt_files(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(RecordingError):
         Recording.load(tmp_path / "bad.npz")
+
+
+def _table_with_a_gap() -> FrameTable:
+    """Frames 0-39 at 30 Hz but 20-24 lost; frame i has voxel i set; one reach 0.3-0.6 s."""
+    index = np.array([i for i in range(40) if not 20 <= i < 25])
+    stamps = 10.0 + index / 30.0
+    occupancy = np.zeros((len(index), 1000), dtype=bool)
+    occupancy[np.arange(len(index)), index] = True
+    labels = np.where((index >= 9) & (index <= 18), 4, -1)
+    mark = ReachMark(10.3, 4, 10.6)
+    return FrameTable(
+        stamps, occupancy, np.column_stack([index, index, index]).astype(float), labels,
+        np.where(index >= 9, 0, -1), (mark,), [Reach(10.3, 4, 4, 10.6)],
+        meta={"trial": "synthetic"},
+    )  # fmt: skip
+
+
+def test_a_retimed_table_shows_the_motion_faster_at_the_same_frame_rate():
+    table = _table_with_a_gap()
+    fast = retimed(table, 2.0, 1 / 30)
+    shown = np.argmax(fast.occupancy, axis=1)  # which recorded frame each frame shows
+    np.testing.assert_array_equal(shown, [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 26, 28, 30, 32, 34,
+                                          36, 38])  # fmt: skip
+    # The stamps keep the frame rate; the frames that would show the lost ones are lost too.
+    np.testing.assert_allclose(np.diff(fast.stamps_s)[:9], 1 / 30)
+    np.testing.assert_allclose(fast.stamps_s[10] - fast.stamps_s[9], 4 / 30)
+    assert fast.marks == (ReachMark(pytest.approx(10.15), 4, pytest.approx(10.3)),)
+    assert fast.reaches[0].start_s == pytest.approx(10.15) and fast.reaches[0].region == 4
+    rows = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 21, 23, 25, 27, 29, 31, 33]  # of the recorded
+    np.testing.assert_array_equal(fast.labels, table.labels[rows])
+    np.testing.assert_array_equal(fast.reach_index, np.where(fast.stamps_s >= 10.15, 0, -1))
+    assert fast.meta == {"trial": "synthetic", "tempo": 2.0}
+
+
+def test_a_slower_retimed_table_repeats_frames_and_is_refused_a_bad_tempo():
+    table = _table_with_a_gap()
+    slow = retimed(table, 0.5, 1 / 30)
+    shown = np.argmax(slow.occupancy, axis=1)
+    assert list(shown[:6]) == [0, 0, 1, 1, 2, 2] or list(shown[:6]) == [0, 1, 1, 2, 2, 3]
+    # Every half frame from 0 to 39 but those more than half a frame from a recorded one.
+    assert slow.n_frames == 79 - len(np.arange(20.0, 24.5, 0.5))
+    assert slow.marks == (ReachMark(pytest.approx(10.6), 4, pytest.approx(11.2)),)
+    assert retimed(table, 1.0, 1 / 30) is table
+    with pytest.raises(ValueError, match="tempo"):
+        retimed(table, 0.0, 1 / 30)

@@ -9,18 +9,20 @@ accuracy and prediction time against the number of trees (fig. 12).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from services.predictor.dataset import FrameTable, build_dataset, frame_table
+from services.predictor.dataset import FrameTable, build_dataset, frame_table, retimed
 from services.predictor.evaluation import (
     RATIOS,
     TrialResult,
@@ -58,44 +60,68 @@ class Source:
     duration_s: float = 40.0
     mirrored: bool = False  # a UE ADL trial seen in a mirror (training data of the other hand)
     scale: float = 1.0  # a UE ADL trial by a person this much larger (training data)
+    tempo: float = 1.0  # ... moving this much faster (training data; retimed, not re-rendered)
 
     @property
     def name(self) -> str:
         if self.kind == "ue_adl":
-            return Path(self.path).stem + view_suffix(self.mirrored, self.scale)
+            return Path(self.path).stem + view_suffix(self.mirrored, self.scale, self.tempo)
         return f"seed{self.seed:05d}"
 
+    @property
+    def rendered(self) -> Source:
+        """The source whose rendering this one is made from."""
+        return replace(self, tempo=1.0)
 
-# Training copies of every UE ADL trial: (mirrored, scale). Each trial also by a person of the
-# other handedness, and by a person 8 % smaller and (mirrored) one 8 % larger: three people
-# taught little about a fourth of another size and stance.
-AUGMENTED_VIEWS = ((False, 1.0), (True, 1.0), (False, 0.92), (True, 1.08))
+
+class View(NamedTuple):
+    """How a UE ADL trial is replayed: mirrored, by a person `scale` times as large,
+    `tempo` times as fast."""
+
+    mirrored: bool = False
+    scale: float = 1.0
+    tempo: float = 1.0
+
+
+AS_RECORDED = (View(),)
+# Training copies of every UE ADL trial. Each trial also by a person of the other handedness,
+# and by a person 8 % smaller and (mirrored) one 8 % larger: three people taught little about
+# a fourth of another size and stance.
+AUGMENTED_VIEWS = (View(), View(mirrored=True), View(scale=0.92), View(True, 1.08))
 
 
 def ue_adl_sources(
-    root: str | Path, participants: Sequence[str], *, augmented: bool = False
+    root: str | Path, participants: Sequence[str], views: Sequence[View] = AS_RECORDED
 ) -> list[Source]:
-    """The task trials of `participants`; `augmented`: each also in `AUGMENTED_VIEWS`."""
+    """The task trials of `participants`, each in every one of `views`."""
     trials = [t for t in list_trials(Path(root), list(participants)) if not t.is_static]
     if not trials:
         raise FileNotFoundError(f"no UE ADL trials of {', '.join(participants)} under {root}")
-    views = AUGMENTED_VIEWS if augmented else AUGMENTED_VIEWS[:1]
-    return [Source("ue_adl", str(t.path), mirrored=m, scale=k)
-            for t in trials if t.task is not None for m, k in views]  # fmt: skip
+    return [Source("ue_adl", str(t.path), mirrored=v.mirrored, scale=v.scale, tempo=v.tempo)
+            for t in trials if t.task is not None for v in views]  # fmt: skip
 
 
 def procedural_sources(seeds: Sequence[int], duration_s: float = 40.0) -> list[Source]:
     return [Source("procedural", seed=s, duration_s=duration_s) for s in seeds]
 
 
+def content_digest(path: str) -> str:
+    st = Path(path).stat()
+    return _digest(path, st.st_size, st.st_mtime_ns)
+
+
+@functools.cache
+def _digest(path: str, size: int, mtime_ns: int) -> str:  # read again if the file changes
+    return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+
+
 def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -> str:
     stamp = ""
     fields = asdict(source)
     if source.kind == "ue_adl":
-        st = Path(source.path).stat()
-        stamp = f"{st.st_size}:{int(st.st_mtime)}"
         fields["path"] = str(Path(source.path).resolve())  # the same file by any path
-    for name, default in (("mirrored", False), ("scale", 1.0)):
+        stamp = content_digest(fields["path"])  # not its times: a copy of the data is the data
+    for name, default in (("mirrored", False), ("scale", 1.0), ("tempo", 1.0)):
         if fields[name] == default:
             del fields[name]  # keys made before the field existed stay valid
     text = json.dumps(
@@ -135,32 +161,29 @@ def frame_tables(
     progress: Progress | None = None,
 ) -> list[FrameTable]:
     """Tables of every source, rendered and perceived where the cache does not have them."""
-    paths = [
-        cache_dir / source.kind / f"{source.name}-{cache_key(source, features, labelling)}.npz"
-        for source in sources
-    ]
-    todo = [
-        (s, features, labelling, str(p))
-        for s, p in zip(sources, paths, strict=True)
-        if not p.exists()
-    ]
-    done = len(sources) - len(todo)
+    paths = {
+        s: cache_dir / s.kind / f"{s.name}-{cache_key(s, features, labelling)}.npz"
+        for s in dict.fromkeys(source.rendered for source in sources)
+    }
+    todo = [(s, features, labelling, str(p)) for s, p in paths.items() if not p.exists()]
+    done = len(paths) - len(todo)
     if progress is not None:
-        progress(done, len(sources))
+        progress(done, len(paths))
     if todo:
         if jobs > 1:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
                 for _ in pool.map(_make_table, todo):
                     done += 1
                     if progress is not None:
-                        progress(done, len(sources))
+                        progress(done, len(paths))
         else:
             for item in todo:
                 _make_table(item)
                 done += 1
                 if progress is not None:
-                    progress(done, len(sources))
-    return [FrameTable.load(p) for p in paths]
+                    progress(done, len(paths))
+    rendered = {s: FrameTable.load(p) for s, p in paths.items()}
+    return [retimed(rendered[s.rendered], s.tempo, features.frame_period_s) for s in sources]
 
 
 # --- measurements ---------------------------------------------------------------------------

@@ -162,9 +162,13 @@ def ue_adl_episode(path: str | Path, *, mirrored: bool = False, scale: float = 1
     )  # fmt: skip
 
 
-def view_suffix(mirrored: bool, scale: float) -> str:
+def view_suffix(mirrored: bool, scale: float, tempo: float = 1.0) -> str:
     """What a trial's name gets for a replay other than as recorded."""
-    return ("-mirrored" if mirrored else "") + ("" if scale == 1.0 else f"-x{scale:g}")
+    return (
+        ("-mirrored" if mirrored else "")
+        + ("" if scale == 1.0 else f"-x{scale:g}")
+        + ("" if tempo == 1.0 else f"-tempo{tempo:g}")
+    )
 
 
 def settled_target_regions(recording: Recording, labelling: LabelConfig) -> RegionVolumes:
