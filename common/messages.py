@@ -175,6 +175,21 @@ class RegionPrediction(Message):
     probabilities: Annotated[np.ndarray, ArraySpec("f8", (None,))]
     region: int
     region_closest_to_robot: int
+    # That region's volume (cell frame, m), as the model knows it: what the robot must keep
+    # clear of. None with "no region" (or from a predictor that does not say).
+    region_lower_m: tuple[Finite, Finite, Finite] | None = None
+    region_upper_m: tuple[Finite, Finite, Finite] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if len(self.labels) != self.probabilities.shape[0]:
+            raise ValueError("one probability per label")
+        lower, upper = self.region_lower_m, self.region_upper_m
+        if (lower is None) != (upper is None):
+            raise ValueError("a region volume needs both corners")
+        if lower is not None and not all(a <= b for a, b in zip(lower, upper, strict=True)):
+            raise ValueError("region_lower_m must not exceed region_upper_m")
+        return self
 
 
 class NextPartPrediction(Message):

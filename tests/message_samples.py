@@ -88,6 +88,8 @@ def all_samples() -> list[m.Message]:
             probabilities=np.full(7, 1 / 7),
             region=2,
             region_closest_to_robot=0,
+            region_lower_m=(0.37, -0.4, 0.0),
+            region_upper_m=(0.53, -0.2, 0.33),
         ),
         m.NextPartPrediction(**HEADER, part=4, probabilities=np.full(6, 1 / 6)),
         m.SpeedOverride(

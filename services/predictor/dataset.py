@@ -18,7 +18,13 @@ from numpy.typing import NDArray
 from services.predictor import files
 from services.predictor.features import FeatureConfig, FeatureHistory, occupancy
 from services.predictor.labelling import LabelConfig, Reach, hand_points, label_frames
-from services.predictor.recording import ReachMark, Recording
+from services.predictor.recording import (
+    ReachMark,
+    Recording,
+    RegionVolumes,
+    regions_from_json,
+    regions_to_json,
+)
 
 FORMAT = "hrc-frame-table"
 FORMAT_VERSION = 1
@@ -35,6 +41,7 @@ class FrameTable:
     reaches: list[Reach]
     truth_hand: NDArray[np.float64] | None = None
     meta: dict = field(default_factory=dict)
+    regions: RegionVolumes | None = None  # the recording's; None: from an older table file
 
     @property
     def n_frames(self) -> int:
@@ -56,6 +63,8 @@ class FrameTable:
             "reaches": [[r.start_s, r.mark_region, r.region, r.end_s] for r in self.reaches],
             "meta": self.meta,
         }
+        if self.regions is not None:
+            header["regions"] = regions_to_json(self.regions)
         return files.write(path, FORMAT, FORMAT_VERSION, header, arrays)
 
     @classmethod
@@ -68,7 +77,16 @@ class FrameTable:
             marks=tuple(ReachMark(s, r, e) for s, r, e in header["marks"]),
             reaches=[Reach(s, m, r, e) for s, m, r, e in header["reaches"]],
             truth_hand=data.get("truth_hand"), meta=header["meta"],
+            regions=regions_from_json(header["regions"]) if "regions" in header else None,
         )  # fmt: skip
+
+
+def is_augmented(table: FrameTable) -> bool:
+    """A training copy (mirrored, rescaled or retimed), not a recording as it was made."""
+    meta = table.meta
+    return (
+        bool(meta.get("mirrored")) or meta.get("scale", 1.0) != 1.0 or meta.get("tempo", 1.0) != 1.0
+    )
 
 
 def frame_table(
@@ -97,6 +115,7 @@ def frame_table(
         reaches,
         recording.truth_hand,
         dict(recording.meta),
+        dict(recording.regions),
     )
 
 
@@ -138,6 +157,7 @@ def retimed(table: FrameTable, tempo: float, period_s: float) -> FrameTable:
         reaches=[replace(r, start_s=moved(r.start_s), end_s=moved(r.end_s)) for r in table.reaches],
         truth_hand=None if table.truth_hand is None else table.truth_hand[frames],
         meta={**table.meta, "tempo": tempo},
+        regions=table.regions,
     )
 
 

@@ -1,7 +1,8 @@
 """The region model file: a compiled forest with the feature configuration it was trained on.
 
 One `.npz` file: the forest's flat arrays and a JSON header with the format version, the
-feature and label configurations, the class labels and how the model was made. A model whose
+feature and label configurations, the class labels and how the model was made. It also keeps
+where each of its labels is in the cell (the recordings' region volumes). A model whose
 feature configuration differs from the one the predictor runs with cannot be loaded (its
 voxels would mean other places): `ModelMismatchError` says which settings differ.
 """
@@ -18,6 +19,7 @@ from services.predictor import files
 from services.predictor.features import FeatureConfig
 from services.predictor.forest import CompiledForest
 from services.predictor.labelling import LabelConfig
+from services.predictor.recording import RegionVolumes, regions_from_json, regions_to_json
 
 FORMAT = "hrc-region-model"
 FORMAT_VERSION = 1
@@ -41,6 +43,9 @@ class RegionModel:
     # held-out trials at training, sets the operating point (1: the forest's own).
     no_region_weight: float = 1.0
     info: dict = field(default_factory=dict)  # how it was made: data, trees, scores
+    # Where each label is in the cell, from the recordings it learnt from (empty: a model made
+    # before they were kept, whose labels are the default cell's boxes).
+    regions: RegionVolumes = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.forest.n_features != self.features.n_features:
@@ -75,6 +80,7 @@ class RegionModel:
                 "towards_shared_area": list(self.labelling.towards_shared_area),
             },
             "info": self.info,
+            "regions": regions_to_json(self.regions),
         }
         arrays = {f"forest_{k}": v for k, v in self.forest.to_arrays().items()}
         return files.write(path, FORMAT, FORMAT_VERSION, header, arrays)
@@ -94,6 +100,7 @@ class RegionModel:
                 _label_config(header.get("labelling", {})),
                 float(header.get("no_region_weight", 1.0)),
                 header.get("info", {}),
+                regions_from_json(header.get("regions", {})),
             )
         except ModelError:
             raise

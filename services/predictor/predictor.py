@@ -4,9 +4,10 @@ Consumes, frame after frame, the capture stamp and the points of the worker (eve
 not ruled out as a person) and, when known, the robot's link spheres; produces a `Prediction`:
 the probability of every label of the model (-1 is "no region"), the most probable label,
 and F-PREMO's eq. 2 choice: among the predicted set (the regions at least `set_threshold`
-probable, and the most probable one), the region closest to the robot, measured to the cell's
-region volumes (common/regions.py: the model's labels are those regions). Pure: no bus, no
-clock; the service wires it.
+probable, and the most probable one), the region closest to the robot, measured to the
+regions' volumes, and that volume (the model's, from the recordings it learnt from; for a
+model without them, the default cell's boxes of common/regions.py). Pure: no bus, no clock;
+the service wires it.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class Prediction:
     region: int
     region_closest_to_robot: int
     stage_ms: dict[str, float] = field(default_factory=dict)
+    # Lower and upper corners of region_closest_to_robot's volume; None for "no region".
+    region_volume: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
 
 class RegionPredictor:
@@ -44,7 +47,9 @@ class RegionPredictor:
     ) -> None:
         self.model = model
         self.set_threshold = set_threshold
-        self.regions = regions if regions is not None else default_regions()
+        if regions is None:
+            regions = model.regions or default_regions()
+        self.regions = regions
         self.history = FeatureHistory(model.features)
         self._labels = np.asarray(model.labels)
         self.model.forest.warm_up()
@@ -70,8 +75,9 @@ class RegionPredictor:
         }
         closest = self.closest_to_robot(probabilities, region, robot_spheres)
         return Prediction(
-            stamp_s, tuple(int(v) for v in self._labels), probabilities, region, closest, stage_ms
-        )
+            stamp_s, tuple(int(v) for v in self._labels), probabilities, region, closest, stage_ms,
+            self.regions.get(closest),
+        )  # fmt: skip
 
     def predicted_set(self, probabilities: NDArray, region: int) -> list[int]:
         chosen = {

@@ -48,6 +48,33 @@ def default_regions() -> RegionVolumes:
     return {i: (lower[i], upper[i]) for i in range(len(lower))}
 
 
+def regions_to_json(regions: RegionVolumes) -> dict[str, list[list[float]]]:
+    return {str(k): [list(map(float, lo)), list(map(float, hi))] for k, (lo, hi) in regions.items()}
+
+
+def regions_from_json(values: dict) -> RegionVolumes:
+    regions = {}
+    for key, (lo, hi) in values.items():
+        lower, upper = np.array(lo, dtype=float), np.array(hi, dtype=float)
+        if lower.shape != (3,) or upper.shape != (3,) or not np.all(lower <= upper):
+            raise ValueError(f"region {key}: corners {lo}, {hi} are not a box")
+        regions[int(key)] = (lower, upper)
+    return regions
+
+
+def enclosing_regions(many: list[RegionVolumes]) -> RegionVolumes:
+    """Per region, the smallest box holding its volume in every one of `many` (recordings of
+    one cell may place a region a little differently: the union errs towards the robot)."""
+    merged: RegionVolumes = {}
+    for regions in many:
+        for key, (lower, upper) in regions.items():
+            if key in merged:
+                lower = np.minimum(merged[key][0], lower)
+                upper = np.maximum(merged[key][1], upper)
+            merged[key] = (np.asarray(lower, dtype=float), np.asarray(upper, dtype=float))
+    return dict(sorted(merged.items()))
+
+
 @dataclass
 class Recording:
     stamps_s: NDArray[np.float64]  # (N,) capture stamps
@@ -80,10 +107,7 @@ class Recording:
     def save(self, path: str | Path) -> Path:
         header = {
             "marks": [[m.start_s, m.region, m.end_s] for m in self.marks],
-            "regions": {
-                str(k): [list(map(float, lo)), list(map(float, hi))]
-                for k, (lo, hi) in self.regions.items()
-            },
+            "regions": regions_to_json(self.regions),
             "meta": self.meta,
         }
         arrays = {"stamps_s": self.stamps_s, "offsets": self.offsets, "points": self.points}
@@ -103,10 +127,7 @@ class Recording:
                     ReachMark(float(s), int(r), None if e is None else float(e))
                     for s, r, e in header["marks"]
                 ),
-                regions={
-                    int(k): (np.array(lo, dtype=float), np.array(hi, dtype=float))
-                    for k, (lo, hi) in header["regions"].items()
-                },
+                regions=regions_from_json(header["regions"]),
                 truth_hand=data.get("truth_hand"),
                 meta=header.get("meta", {}),
             )

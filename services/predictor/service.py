@@ -102,6 +102,7 @@ class Predictor:
                 probabilities=prediction.probabilities,
                 region=prediction.region,
                 region_closest_to_robot=prediction.region_closest_to_robot,
+                **_volume_fields(prediction.region_volume),
             )
         )
         self._runtime.counters.add(f"predicted.{prediction.region}")
@@ -127,3 +128,10 @@ class Predictor:
 
     def _notes(self) -> tuple[str, ...]:
         return (self._model_problem,) if self._model_problem else ()
+
+
+def _volume_fields(volume) -> dict:
+    if volume is None:
+        return {}
+    lower, upper = volume
+    return {"region_lower_m": tuple(map(float, lower)), "region_upper_m": tuple(map(float, upper))}

@@ -13,11 +13,12 @@ import numpy as np
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.model_selection import GroupShuffleSplit
 
-from services.predictor.dataset import Dataset, FrameTable, build_dataset
+from services.predictor.dataset import Dataset, FrameTable, build_dataset, is_augmented
 from services.predictor.features import FeatureConfig
 from services.predictor.forest import CompiledForest
 from services.predictor.labelling import LabelConfig
 from services.predictor.model import RegionModel
+from services.predictor.recording import enclosing_regions
 
 
 @dataclass(frozen=True)
@@ -101,7 +102,9 @@ def train_model(
             tables, folds, features, labelling, config
         )
     forest = fit_forest(dataset, train, config)
-    model = RegionModel(forest, features, labelling, weight)
+    regions = enclosing_regions([t.regions for t in tables if t.regions is not None])
+    known = {k: v for k, v in regions.items() if k in set(forest.classes.tolist())}
+    model = RegionModel(forest, features, labelling, weight, regions=known)
     report = {**summary(dataset, train, test, model), **report, "trees": config.trees,
               "no_region_weight": weight}  # fmt: skip
     return replace(model, info={**(info or {}), "training": report}), report
@@ -129,14 +132,17 @@ def choose_no_region_weight(
     candidates: tuple[float, ...] = NO_REGION_WEIGHTS,
 ) -> tuple[float, dict[str, float]]:
     """The weight on P(-1) that names the most held-out trials right from the first 40 and
-    50 % of their motion, over folds of the training tables (each fold held out once).
+    50 % of their motion, over folds of the training tables (each fold held out once; its
+    training copies out of the training, and not scored).
     Ties go to the larger weight, the one nearer the forest's own."""
     from services.predictor.evaluation import trial_results
 
     held_out = []
     for fold in sorted(set(folds)):
         inside = [t for t, f in zip(tables, folds, strict=True) if f != fold]
-        outside = [t for t, f in zip(tables, folds, strict=True) if f == fold]
+        outside = [
+            t for t, f in zip(tables, folds, strict=True) if f == fold and not is_augmented(t)
+        ]
         if not inside or not outside:
             continue
         dataset = build_dataset(inside, features)

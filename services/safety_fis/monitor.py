@@ -16,7 +16,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
-min(k, k(d_region)) with d_region the gap between the region's volume and the robot's link
+min(k, k(d_region)) with d_region the gap between the region's volume (the one the prediction
+carries, else the default cell's box of that label) and the robot's link
 spheres now and at the end of the reaction-and-stopping horizon (the next path segment), and
 the same S. Without a prediction the override is exactly the one above.
 
@@ -97,6 +98,16 @@ class RobotStatus:
 class ReachPrediction:
     capture_s: float
     region: int  # the predicted region closest to the robot; -1: no region
+    # Its volume as the predictor's model knows it; None: the default cell's box of `region`.
+    volume: tuple[FloatArray, FloatArray] | None = None
+
+    def region_volume(self) -> tuple[FloatArray, FloatArray] | None:
+        if self.volume is not None:
+            return self.volume
+        lower, upper = region_bounds()
+        if not 0 <= self.region < len(lower):
+            return None
+        return lower[self.region], upper[self.region]
 
 
 def horizon_s(params: SeparationParameters, robot: RobotStatus) -> float:
@@ -181,11 +192,10 @@ class SafetyMonitor:
                 or robot.spheres_ahead is None or decision.k <= 0.0
                 or now_s - prediction.capture_s > self.config.prediction_timeout_s):  # fmt: skip
             return decision
-        lower, upper = region_bounds()
-        if prediction.region >= len(lower):
+        volume = prediction.region_volume()
+        if volume is None:
             return decision
-        gap = box_to_spheres_distance(lower[prediction.region], upper[prediction.region],
-                                      np.asarray(robot.spheres_ahead))  # fmt: skip
+        gap = box_to_spheres_distance(*volume, np.asarray(robot.spheres_ahead))
         k_region = speed_override(gap, decision.terms.s, self.config.separation.nu)
         if k_region >= decision.k:
             return decision

@@ -124,8 +124,7 @@ class SafetyFis:
             None if closest is None else measurement(closest),
             None if robot is None else self._robot_status(robot, prediction is not None),
             now_ns / 1e9,
-            None if prediction is None else ReachPrediction(
-                prediction.source_stamp_ns / 1e9, prediction.region_closest_to_robot),
+            None if prediction is None else reach_prediction(prediction),
         )  # fmt: skip
         # A fail-safe stop rests on the absence of fresh data: it is as new as "now".
         fresh = closest is not None and decision.mode != "fail_safe"
@@ -213,3 +212,10 @@ class SafetyFis:
         if self._closest.peek() is None:
             return ("no closest-point message yet: the robot is held at k = 0",)
         return ()
+
+
+def reach_prediction(message: RegionPrediction) -> ReachPrediction:
+    volume = None
+    if message.region_lower_m is not None and message.region_upper_m is not None:
+        volume = (np.array(message.region_lower_m), np.array(message.region_upper_m))
+    return ReachPrediction(message.source_stamp_ns / 1e9, message.region_closest_to_robot, volume)

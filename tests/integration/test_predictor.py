@@ -18,6 +18,8 @@ from services.predictor.dataset import frame_table
 from services.predictor.evaluation import distance_ratio
 from services.predictor.features import FeatureConfig, FeatureHistory
 from services.predictor.labelling import LabelConfig
+from services.predictor.model import RegionModel
+from services.predictor.recording import default_regions
 from services.predictor.service import Predictor
 from services.predictor.settings import PredictorSettings
 from services.predictor.training import TrainConfig, train_model
@@ -93,6 +95,20 @@ def test_names_the_region_of_most_reaches_before_the_hand_arrives(isolated_sessi
         assert prediction.probabilities.sum() == pytest.approx(1.0)
         right.append(prediction.region == mark.region)
     assert len(right) >= 5 and np.mean(right) >= 0.6, right
+    # The model learnt where its regions are from the recordings (the default cell's boxes);
+    # each prediction carries the volume of its region nearest the robot.
+    volumes = default_regions()
+    model = RegionModel.load(model_path)
+    assert set(model.regions) == set(model.labels) - {-1}
+    for label, (lower, upper) in model.regions.items():
+        np.testing.assert_allclose(np.vstack([lower, upper]), np.vstack(volumes[label]))
+    for p in predictions:
+        if p.region_closest_to_robot == -1:
+            assert p.region_lower_m is None
+        else:
+            lower, upper = volumes[p.region_closest_to_robot]
+            np.testing.assert_allclose(p.region_lower_m, lower)
+            np.testing.assert_allclose(p.region_upper_m, upper)
 
 
 def test_without_a_model_it_says_so_and_publishes_nothing(isolated_session, tmp_path):

@@ -12,6 +12,7 @@ import pytest
 from common import keys
 from common.codec import encode
 from common.messages import ClosestPoints, RegionPrediction, RobotState, SpeedOverride
+from common.regions import region_bounds
 from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
@@ -116,10 +117,11 @@ def test_a_predicted_reach_into_the_robots_path_stops_it(cell, isolated_session)
         wait_for(lambda: states and states[-1].applied_k > 0.99, what="full speed")
         now = time.time_ns()
         # The hand is predicted to reach into box 1, beside the robot's path to its feeder.
+        lower, upper = (tuple(map(float, corner[1])) for corner in region_bounds())
         predictions.put(encode(RegionPrediction(
             cell=CELL, seq=1, stamp_ns=now, source_stamp_ns=now, labels=(-1, 0, 1, 2, 3, 4, 5),
             probabilities=np.array([0.1, 0.0, 0.9, 0.0, 0.0, 0.0, 0.0]), region=1,
-            region_closest_to_robot=1,
+            region_closest_to_robot=1, region_lower_m=lower, region_upper_m=upper,
         )))  # fmt: skip
         slowed = wait_for(
             lambda: next((o for o in reversed(overrides) if "region 1" in o.reason), None),

@@ -130,6 +130,17 @@ def test_rejects_invalid_field_values():
 
     with pytest.raises(CodecError, match="k"):
         decode(m.SpeedOverride, _rewrite(encode(override), too_fast))
+    prediction = next(s for s in SAMPLES if isinstance(s, m.RegionPrediction))
+
+    def inside_out(h):
+        h["v"]["region_upper_m"] = [0.0, 0.0, 0.0]
+
+    def half_a_box(h):
+        h["v"]["region_upper_m"] = None
+
+    for broken in (inside_out, half_a_box):
+        with pytest.raises(CodecError, match="region"):
+            decode(m.RegionPrediction, _rewrite(encode(prediction), broken))
 
 
 def test_building_a_message_checks_arrays():

@@ -134,3 +134,18 @@ def test_a_predicted_reach_into_the_robots_path_slows_it_before_the_hand_arrives
         assert monitor.decide(closest, robot, 10.0, ignored) == alone
     no_path = RobotStatus(10.0, 0.3)
     assert monitor.decide(closest, no_path, 10.0, reach).k == 1.0
+
+
+def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_box():
+    monitor = SafetyMonitor()
+    over_box_1 = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
+    closest = _closest(distance=1.2)
+    alone = monitor.decide(closest, over_box_1, 10.0)
+    # Label 1 of a model trained in another cell: a target 1 m from the robot's path.
+    elsewhere = (np.array([0.4, 1.1, 0.0]), np.array([0.5, 1.2, 0.3]))
+    far = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 1, elsewhere))
+    assert far == alone
+    under = (np.array([0.4, -0.05, 0.0]), np.array([0.5, 0.05, 0.35]))
+    near = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7, under))
+    assert near.k == 0.0 and near.reason.startswith("predicted reach into region 7")
+    assert monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7)) == alone

@@ -13,7 +13,13 @@ from services.predictor.features import (
     occupancy,
 )
 from services.predictor.labelling import LabelConfig, Reach, label_frames
-from services.predictor.recording import ReachMark, Recording, RecordingBuilder, RecordingError
+from services.predictor.recording import (
+    ReachMark,
+    Recording,
+    RecordingBuilder,
+    RecordingError,
+    enclosing_regions,
+)
 
 SMALL = FeatureConfig(roi_min_m=(0.0, 0.0, 0.0), roi_size_m=0.2, voxel_m=0.1, k0=1, kappa0=2,
                       kappa1=1, frame_period_s=0.1)  # fmt: skip
@@ -168,7 +174,7 @@ def _table_with_a_gap() -> FrameTable:
     return FrameTable(
         stamps, occupancy, np.column_stack([index, index, index]).astype(float), labels,
         np.where(index >= 9, 0, -1), (mark,), [Reach(10.3, 4, 4, 10.6)],
-        meta={"trial": "synthetic"},
+        meta={"trial": "synthetic"}, regions={4: (np.zeros(3), np.full(3, 0.2))},
     )  # fmt: skip
 
 
@@ -200,3 +206,23 @@ def test_a_slower_retimed_table_repeats_frames_and_is_refused_a_bad_tempo():
     assert retimed(table, 1.0, 1 / 30) is table
     with pytest.raises(ValueError, match="tempo"):
         retimed(table, 0.0, 1 / 30)
+
+
+def test_a_table_keeps_its_recording_s_regions_and_tables_without_them_still_load(tmp_path):
+    table = _table_with_a_gap()
+    loaded = FrameTable.load(table.save(tmp_path / "t.npz"))
+    np.testing.assert_array_equal(loaded.regions[4][1], [0.2, 0.2, 0.2])
+    assert retimed(table, 1.5, 1 / 30).regions is table.regions
+    table.regions = None
+    assert FrameTable.load(table.save(tmp_path / "old.npz")).regions is None
+
+
+def test_enclosing_regions_hold_every_recording_s_volume_of_a_region():
+    a = {0: (np.array([0.0, 0.0, 0.0]), np.array([0.1, 0.1, 0.2]))}
+    b = {0: (np.array([0.05, -0.02, 0.0]), np.array([0.12, 0.08, 0.2])),
+         3: (np.array([1.0, 1.0, 0.0]), np.array([1.1, 1.1, 0.1]))}  # fmt: skip
+    merged = enclosing_regions([a, b])
+    assert list(merged) == [0, 3]
+    np.testing.assert_allclose(merged[0][0], [0.0, -0.02, 0.0])
+    np.testing.assert_allclose(merged[0][1], [0.12, 0.1, 0.2])
+    assert enclosing_regions([]) == {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,6 +34,35 @@ def test_model_round_trip_keeps_probabilities_and_settings(tmp_path):
     x = np.random.default_rng(1).integers(-1, 2, SMALL.n_features).astype(np.int8)
     np.testing.assert_array_equal(loaded.probabilities(x), model.probabilities(x))
     assert loaded.labels == (-1, 2, 5) and loaded.no_region_weight == 0.2
+
+
+def test_a_model_keeps_its_regions_and_the_predictor_ranks_with_them(tmp_path):
+    away = {2: (np.array([0.0, 1.0, 0.0]), np.array([0.1, 1.1, 0.2])),
+            5: (np.array([0.4, -0.1, 0.0]), np.array([0.5, 0.1, 0.3]))}  # fmt: skip
+    model = replace(toy_model(), regions=away)
+    loaded = RegionModel.load(model.save(tmp_path / "m.npz"))
+    assert loaded.regions.keys() == away.keys()
+    np.testing.assert_array_equal(loaded.regions[2][1], away[2][1])
+    predictor = RegionPredictor(loaded)
+    probabilities = np.array([0.2, 0.35, 0.45])
+    robot_over_5 = np.array([[0.45, 0.0, 0.5, 0.05]])
+    assert predictor.closest_to_robot(probabilities, 2, robot_over_5) == 5
+    # A model made before models kept their regions: the default cell's boxes.
+    assert RegionPredictor(toy_model()).regions.keys() == default_regions().keys()
+
+
+def test_a_prediction_carries_the_volume_of_its_region_closest_to_the_robot():
+    volumes = {2: (np.zeros(3), np.full(3, 0.1)), 5: (np.ones(3), np.full(3, 1.2))}
+    predictor = RegionPredictor(replace(toy_model(), regions=volumes), set_threshold=0.0)
+    rng = np.random.default_rng(4)
+    predictions = [predictor.update(i / 30, rng.uniform(0.3, 1.3, (50, 3))) for i in range(40)]
+    made = [p for p in predictions if p is not None]
+    assert made and all(
+        (p.region_volume is None) == (p.region_closest_to_robot == -1) for p in made
+    )
+    for p in made:
+        if p.region_volume is not None:
+            assert p.region_volume is volumes[p.region_closest_to_robot]
 
 
 def test_a_model_of_other_features_is_refused_with_the_difference(tmp_path):
