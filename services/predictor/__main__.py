@@ -96,6 +96,13 @@ def parser() -> argparse.ArgumentParser:
         "test trials are only ever replayed as recorded",
     )
     evaluate.add_argument(
+        "--tempos",
+        type=_tempos,
+        default=(),
+        help="with --ue-adl: also train on the training trials (mirrored or not) replayed this "
+        "many times as fast, comma-separated, e.g. 0.75,1.33 (retimed, not re-rendered)",
+    )
+    evaluate.add_argument(
         "--sim-episodes",
         type=int,
         default=50,
@@ -121,6 +128,16 @@ def parser() -> argparse.ArgumentParser:
     _training_options(default)
     default.set_defaults(test_fraction=0.0)  # the shipped model learns from every episode
     return top
+
+
+def _tempos(text: str) -> tuple[float, ...]:
+    try:
+        tempos = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if any(not 0.25 <= t <= 4.0 or t == 1.0 for t in tempos):
+        raise argparse.ArgumentTypeError(f"tempos must be in [0.25, 4] and not 1: {text!r}")
+    return tempos
 
 
 def _training_options(p: argparse.ArgumentParser) -> None:
@@ -259,6 +276,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 f"participants both trained and tested on: {set(train_ids) & set(test_ids)}"
             )
         views = reports.AUGMENTED_VIEWS if args.augment else reports.AS_RECORDED
+        views = (*views, *reports.retimed_views(views, args.tempos))
         train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, views)
         test_sources = reports.ue_adl_sources(args.ue_adl, test_ids)
         info = {
@@ -267,6 +285,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             "train_participants": train_ids,
             "test_participants": test_ids,
             "augmented_training_trials": args.augment,
+            "training_tempos": list(args.tempos),
         }
     else:
         sources = reports.procedural_sources(range(1000, 1000 + args.sim_episodes), EPISODE_S)

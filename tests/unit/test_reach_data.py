@@ -14,7 +14,13 @@ from services.predictor.forest import CompiledForest
 from services.predictor.labelling import LabelConfig
 from services.workcell_sim.body import KEYPOINT_INDEX
 from tests.conftest import shared_data
-from tools.reach_data.report import AUGMENTED_VIEWS, cache_key, ue_adl_sources
+from tools.reach_data.report import (
+    AUGMENTED_VIEWS,
+    View,
+    cache_key,
+    retimed_views,
+    ue_adl_sources,
+)
 from tools.reach_data.simulate import (
     UE_ADL_REGIONS,
     SimulatedRecorder,
@@ -106,6 +112,18 @@ def test_augmented_sources_are_each_trial_in_four_views_with_their_own_cache_key
     assert cache_key(plain[0], other, LabelConfig()) == cache_key(
         plain[0], FeatureConfig(), LabelConfig()
     )
+
+
+def test_retimed_views_are_the_trial_at_its_own_size_at_each_tempo(tmp_path):
+    (tmp_path / "ADL009FL1.csv").write_text("")
+    views = retimed_views(AUGMENTED_VIEWS, (0.75, 1.33))
+    assert views == [View(False, 1.0, 0.75), View(True, 1.0, 0.75), View(False, 1.0, 1.33),
+                     View(True, 1.0, 1.33)]  # fmt: skip
+    sources = ue_adl_sources(tmp_path, ["ADL009"], views)
+    assert [s.name for s in sources][1] == "ADL009FL1-mirrored-tempo0.75"
+    # A retimed copy is made from the same rendering as the trial at its own tempo.
+    plain_and_mirrored = ue_adl_sources(tmp_path, ["ADL009"], AUGMENTED_VIEWS[:2])
+    assert {s.rendered for s in sources} == set(plain_and_mirrored)
 
 
 def test_a_cache_key_follows_the_trial_file_s_content_not_its_times(tmp_path):

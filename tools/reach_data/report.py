@@ -90,6 +90,11 @@ AS_RECORDED = (View(),)
 AUGMENTED_VIEWS = (View(), View(mirrored=True), View(scale=0.92), View(True, 1.08))
 
 
+def retimed_views(views: Sequence[View], tempos: Sequence[float]) -> list[View]:
+    """The views of the trial at its own size (mirrored or not) at each of `tempos`."""
+    return [v._replace(tempo=t) for t in tempos for v in views if v.scale == 1.0]
+
+
 def ue_adl_sources(
     root: str | Path, participants: Sequence[str], views: Sequence[View] = AS_RECORDED
 ) -> list[Source]:
