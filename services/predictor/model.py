@@ -9,6 +9,7 @@ voxels would mean other places): `ModelMismatchError` says which settings differ
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,7 +69,21 @@ class RegionModel:
         return self.weighted(self.forest.predict_proba_batch(features))
 
     def weighted(self, probabilities: NDArray[np.float64]) -> NDArray[np.float64]:
-        return weigh_no_region(probabilities, self.forest.classes, self.no_region_weight)
+        index = self._no_region_index
+        if index is None or probabilities.ndim != 1:
+            return weigh_no_region(probabilities, self.forest.classes, self.no_region_weight)
+        scaled = probabilities.copy()  # one frame online: the short way, the same numbers
+        scaled[index] *= self.no_region_weight
+        scaled /= scaled.sum()
+        return scaled
+
+    @functools.cached_property
+    def _no_region_index(self) -> int | None:
+        """Where P(-1) is, when it is weighted at all."""
+        classes = self.forest.classes.tolist()
+        if self.no_region_weight == 1.0 or -1 not in classes:
+            return None
+        return classes.index(-1)
 
     def save(self, path: str | Path) -> Path:
         header = {

@@ -91,6 +91,15 @@ def test_no_region_weight_moves_only_the_no_region_share():
     np.testing.assert_array_equal(weigh_no_region(p, np.array([0, 2, 5]), 0.1), p)
 
 
+def test_one_frame_is_weighted_exactly_as_a_batch():
+    model = toy_model(weight=0.15)
+    x = np.random.default_rng(2).integers(-1, 2, (50, SMALL.n_features)).astype(np.int8)
+    batch = model.probabilities_batch(x)
+    for row, expected in zip(x, batch, strict=True):
+        np.testing.assert_array_equal(model.probabilities(row), expected)
+    assert not np.array_equal(batch, toy_model().probabilities_batch(x))
+
+
 def test_predictor_survives_bad_input_and_waits_for_history():
     predictor = RegionPredictor(toy_model())
     n = SMALL.history_frames
