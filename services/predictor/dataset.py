@@ -127,12 +127,12 @@ def retimed(table: FrameTable, tempo: float, period_s: float) -> FrameTable:
     a gap: where no recorded frame is within half a period, there is no frame."""
     if tempo <= 0:
         raise ValueError(f"tempo must be positive, got {tempo}")
-    if tempo == 1.0 or table.n_frames == 0:
+    if tempo == 1.0 or table.n_frames < 2:
         return table
     first = float(table.stamps_s[0])
     count = int(np.floor((table.stamps_s[-1] - first) / (period_s * tempo) + 1e-9)) + 1
     wanted = first + np.arange(count) * period_s * tempo
-    after = np.clip(np.searchsorted(table.stamps_s, wanted), 1, max(table.n_frames - 1, 1))
+    after = np.clip(np.searchsorted(table.stamps_s, wanted), 1, table.n_frames - 1)
     before = after - 1
     nearest = np.where(
         np.abs(table.stamps_s[after] - wanted) < np.abs(wanted - table.stamps_s[before]),
