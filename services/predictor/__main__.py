@@ -140,9 +140,27 @@ def _tempos(text: str) -> tuple[float, ...]:
     return tempos
 
 
+def _max_features(text: str) -> str | int:
+    if text in ("sqrt", "log2"):
+        return text
+    try:
+        count = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"sqrt, log2 or a whole number, not {text!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"at least 1 feature, not {count}")
+    return count
+
+
 def _training_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trees", type=int, default=100)
     p.add_argument("--max-depth", type=int, default=None)
+    p.add_argument(
+        "--max-features",
+        type=_max_features,
+        default=None,
+        help="features tried at each split of a tree: sqrt (the default), log2 or a count",
+    )
     p.add_argument(
         "--test-fraction",
         type=float,
@@ -196,6 +214,7 @@ def _train_config(args: argparse.Namespace):
         test_fraction=args.test_fraction,
         seed=args.seed,
         jobs=args.jobs,
+        **({} if args.max_features is None else {"max_features": args.max_features}),
     )
 
 

@@ -26,6 +26,8 @@ class TrainConfig:
     trees: int = 100
     max_depth: int | None = None
     min_samples_leaf: int = 1
+    # Features tried at each split: scikit-learn's "sqrt" (63 of 4000), or a count.
+    max_features: str | int = "sqrt"
     test_fraction: float = 0.2
     seed: int = 0
     jobs: int = -1
@@ -36,6 +38,7 @@ def fit_forest(dataset: Dataset, rows: np.ndarray, config: TrainConfig) -> Compi
         n_estimators=config.trees,
         max_depth=config.max_depth,
         min_samples_leaf=config.min_samples_leaf,
+        max_features=config.max_features,
         random_state=config.seed,
         n_jobs=config.jobs,
         class_weight="balanced_subsample",
@@ -106,7 +109,7 @@ def train_model(
     known = {k: v for k, v in regions.items() if k in set(forest.classes.tolist())}
     model = RegionModel(forest, features, labelling, weight, regions=known)
     report = {**summary(dataset, train, test, model), **report, "trees": config.trees,
-              "no_region_weight": weight}  # fmt: skip
+              "max_features": config.max_features, "no_region_weight": weight}  # fmt: skip
     return replace(model, info={**(info or {}), "training": report}), report
 
 
