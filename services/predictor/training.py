@@ -106,7 +106,8 @@ def train_model(
         )
     forest = fit_forest(dataset, train, config)
     regions = enclosing_regions([t.regions for t in tables if t.regions is not None])
-    known = {k: v for k, v in regions.items() if k in set(forest.classes.tolist())}
+    labels = set(forest.classes.tolist())
+    known = {k: v for k, v in regions.items() if k in labels}
     model = RegionModel(forest, features, labelling, weight, regions=known)
     report = {**summary(dataset, train, test, model), **report, "trees": config.trees,
               "max_features": config.max_features, "no_region_weight": weight}  # fmt: skip
