@@ -18,7 +18,8 @@ With a region prediction (F-PREMO eq. 2: the predicted region closest to the rob
 and not "no region": the robot is slowed as if the hand were already in that region, k =
 min(k, k(d_region)) with d_region the gap between the region's volume (the one the prediction
 carries, else the default cell's box of that label) and the robot's link spheres now and at
-the end of the reaction-and-stopping horizon (the next path segment), and the same S. Without a prediction the override is exactly the one above.
+the end of the reaction-and-stopping horizon (the next path segment), and the same S.
+Without a prediction the override is exactly the one above.
 
 B, the robot's stopping distance, is never taken smaller than the robot's own braking
 distance at its current approach speed (v_R T_S / 2 at constant deceleration), and T_S is the
