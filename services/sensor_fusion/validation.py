@@ -94,7 +94,9 @@ class VerdictBook:
 
     The verdicts lean towards "person" (DESIGN.md invariant 2): one check inside a person box
     makes a person at once, but "not_person" takes `confirmations` checks in a row outside
-    every box, so a single missed detection never hides a worker; and a cluster that has
+    every box, so a single missed detection never hides a worker, and a cluster once found a
+    person is never demoted while it is tracked (a worker bent over the table beside the
+    robot can go undetected for several checks running); and a cluster that has
     grown since its check (something joined it: a worker stepping up to the mannequin) is
     unverified again, whatever its old verdict.
     """
@@ -131,7 +133,9 @@ class VerdictBook:
             if fraction < self._threshold:
                 misses = previous.misses + 1 if previous is not None else 1
             label: Label = "person"
-            if misses >= self.confirmations:
+            if previous is not None and previous.label == "person":
+                pass  # a person stays one while tracked: misses do not make a worker a decoy
+            elif misses >= self.confirmations:
                 label = "not_person"
             elif misses > 0:  # not yet confirmed: it stays what it was
                 label = previous.label if previous is not None else "unverified"

@@ -30,3 +30,11 @@ def test_cycles_without_person_match_the_task_period():
     # 7.7 s per cycle at k = 1, less the 0.5 s rise from standstill (half of it lost).
     assert cycles_without_person(config) == pytest.approx((15.4 - 0.25) / 7.7, abs=0.01)
     assert np.isfinite(cycles_without_person())
+
+
+def test_a_worker_the_detector_misses_again_and_again_is_still_a_person():
+    """Seed 203: the detector misses the worker, bent over the table beside the robot, three
+    checks running; the worker once stopped counting as a person and the robot touched them."""
+    result = run_scenario(203, "fis")
+    assert result.contacts == 0 and result.separation_violations == 0
+    assert result.min_true_distance_moving_m > 0.1

@@ -57,6 +57,9 @@ def test_one_missed_detection_never_hides_a_worker():
     book.record(1, 0.0, time_s=2.0, points=500)
     book.record(1, 0.0, time_s=2.5, points=500)
     assert book.label(1, 2.6, 500)[0] == "person"
+    for t in (3.0, 3.5, 4.0, 4.5):  # missed again and again (closed-loop seed 203): a person
+        book.record(1, 0.0, time_s=t, points=500)
+    assert book.label(1, 4.6, 500)[0] == "person"
     book.record(2, 0.0, time_s=0.0, points=300)  # a decoy, never in a box
     book.record(2, 0.0, time_s=0.5, points=300)
     assert book.label(2, 0.6, 300)[0] == "unverified"
