@@ -132,12 +132,12 @@ class VerdictBook:
             misses = 0
             if fraction < self._threshold:
                 misses = previous.misses + 1 if previous is not None else 1
+            # A person stays one while tracked: misses never make a worker a decoy.
+            was_person = previous is not None and previous.label == "person"
             label: Label = "person"
-            if previous is not None and previous.label == "person":
-                pass  # a person stays one while tracked: misses do not make a worker a decoy
-            elif misses >= self.confirmations:
+            if misses >= self.confirmations and not was_person:
                 label = "not_person"
-            elif misses > 0:  # not yet confirmed: it stays what it was
+            elif misses > 0 and not was_person:  # not yet confirmed: it stays what it was
                 label = previous.label if previous is not None else "unverified"
             self._verdicts[cluster_id] = _Verdict(label, fraction, time_s, points, misses)
 
