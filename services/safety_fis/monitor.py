@@ -12,7 +12,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   and the temperature, S is eq. 2 and k the C2 blend between S and nu*S.
 - constant: the ISO/TS 15066 baseline, S with the constant human speed and alpha = 1.
 - fail_safe (k = 0): no closest-point measurement yet or one older than its timeout, a stale
-  robot state, or an input that is not finite. The reason says which.
+  robot state, an input that is not finite, or a person lost from view within nu*S of the
+  robot less than `lost_person_hold_s` ago. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -63,10 +64,15 @@ class MonitorConfig:
     measured_latency: bool = False
     latency_window: int = 500
     prediction_timeout_s: float = 0.3
+    # A person lost from view while within nu*S (slowing or stopped) holds the robot stopped
+    # this long: a worker does not vanish beside the robot, perception lost them.
+    lost_person_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.closest_timeout_s <= 0 or self.robot_state_timeout_s <= 0:
             raise ValueError("timeouts must be positive")
+        if self.lost_person_hold_s < 0:
+            raise ValueError("lost_person_hold_s must not be negative")
         if self.latency_window < 10:
             raise ValueError("latency_window must hold at least 10 samples")
 
@@ -133,6 +139,7 @@ class SafetyMonitor:
         self.config = config or MonitorConfig()
         self._fis = fis or RiskFactorFis()
         self._latencies: deque[float] = deque(maxlen=self.config.latency_window)
+        self._last_near: tuple[float, float] | None = None  # (capture, d) of a person < nu*S
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -176,12 +183,24 @@ class SafetyMonitor:
             return _stop(f"robot state {robot_age:.3f} s old (timeout "
                          f"{self.config.robot_state_timeout_s} s)", age)  # fmt: skip
         if not closest.present:
-            return Decision(1.0, self.config.mode, "no person in view", None, None, age)
+            return self._nobody_in_view(closest.capture_s, age)
         try:
             decision = self._separation_decision(closest, robot, age)
         except ValueError as error:
             return _stop(f"invalid input: {error}", age)
+        self._last_near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
         return self._with_prediction(decision, robot, prediction, now_s)
+
+    def _nobody_in_view(self, capture_s: float, age: float) -> Decision:
+        """Full speed, unless a person within nu*S was lost from view a moment ago."""
+        if self._last_near is not None:
+            seen_s, distance = self._last_near
+            lost_for = capture_s - seen_s
+            if lost_for <= self.config.lost_person_hold_s:
+                return _stop(f"person lost from view {distance:.2f} m from the robot "
+                             f"{lost_for:.2f} s ago", age)  # fmt: skip
+            self._last_near = None
+        return Decision(1.0, self.config.mode, "no person in view", None, None, age)
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

@@ -52,6 +52,7 @@ def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
         closest_timeout_s=settings.closest_timeout_s,
         robot_state_timeout_s=settings.robot_state_timeout_s,
         measured_latency=settings.measured_latency,
+        lost_person_hold_s=settings.lost_person_hold_s,
     )  # fmt: skip
 
 

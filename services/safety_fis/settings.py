@@ -38,6 +38,12 @@ class SafetyFisSettings(ServiceSettings):
     robot_state_timeout_s: float = Field(
         0.05, gt=0, description="A robot state older than this stops the robot (s)."
     )
+    lost_person_hold_s: float = Field(
+        1.0,
+        ge=0,
+        description="A person lost from view within nu * S of the robot keeps it stopped this "
+        "long (s).",
+    )
     measured_latency: bool = Field(
         False,
         description="Use the measured p99 capture-to-apply latency as T_R when it is larger "

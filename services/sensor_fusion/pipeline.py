@@ -6,7 +6,9 @@ so far; produces the human clusters (points, temperatures, stable ids, labels) a
 closest human-robot pair with its Kalman-tracked point. Stages, timed one by one (the
 paper's fig. 11 breakdown): foreground (eq. 11) and back-projection per camera, merge and
 voxel downsampling, robot self-filter, connected-voxel clustering with stable ids,
-temperatures from the thermal camera, closest pair (eq. 8), Kalman filter.
+temperatures from the thermal camera, closest pair (eq. 8), Kalman filter. The closest pair
+is sought over the people (every cluster not shown otherwise) and, within the decoy guard,
+over every cluster.
 
 The detector is not a stage: it runs elsewhere at its own rate and only leaves verdicts in
 the `VerdictBook`; a cluster without a recent verdict counts as a person.
@@ -52,6 +54,10 @@ class PerceptionConfig:
     cluster_tolerance_m: float = 0.06
     eps_worker: int = 40  # clusters with more points are person candidates
     robot_padding_m: float = 0.04
+    # Within this distance of the robot every cluster counts for the closest pair, even one
+    # the detector showed not a person: about the static part of S (B + C + Z_S + Z_R), where
+    # an arm merged into a decoy's cluster must not be ignored.
+    decoy_guard_m: float = 0.4
 
 
 @dataclass(frozen=True)
@@ -127,8 +133,7 @@ class PerceptionPipeline:
         clusters = self._clusters(points, time_s, watch)
         temps = self._temperatures(clusters, temperature_c)
         watch.lap("thermal")
-        people = [c for c in temps if c.label != "not_person"]
-        pair, owner = self._closest(people, spheres, sphere_link)
+        pair, owner = self._closest(temps, spheres, sphere_link, self.config.decoy_guard_m)
         watch.lap("closest")
         tracked, temperature = None, None
         if pair is not None:
@@ -190,10 +195,15 @@ class PerceptionPipeline:
         ]
 
     @staticmethod
-    def _closest(people, spheres, sphere_link) -> tuple[ClosestPair | None, HumanCluster | None]:
+    def _closest(
+        clusters, spheres, sphere_link, decoy_guard_m: float
+    ) -> tuple[ClosestPair | None, HumanCluster | None]:
+        """The closest pair over the people, and over anything within the decoy guard."""
         best, owner = None, None
-        for cluster in people:
+        for cluster in clusters:
             pair = closest_pair(cluster.points, spheres, sphere_link)
-            if pair is not None and (best is None or pair.distance_m < best.distance_m):
+            if pair is None or (cluster.label == "not_person" and pair.distance_m > decoy_guard_m):
+                continue
+            if best is None or pair.distance_m < best.distance_m:
                 best, owner = pair, cluster
         return best, owner

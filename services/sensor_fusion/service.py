@@ -67,7 +67,7 @@ class SensorFusion:
         self._config = PerceptionConfig(
             eps_bs_m=settings.eps_bs_m, voxel_m=settings.voxel_m,
             cluster_tolerance_m=settings.cluster_tolerance_m, eps_worker=settings.eps_worker,
-            robot_padding_m=settings.robot_padding_m,
+            robot_padding_m=settings.robot_padding_m, decoy_guard_m=settings.decoy_guard_m,
         )  # fmt: skip
         self._infos: dict[str, CameraInfo] = {}
         self._frames: dict[str, DepthFrame] = {}

@@ -29,6 +29,12 @@ class SensorFusionSettings(ServiceSettings):
     robot_padding_m: float = Field(
         0.04, ge=0, description="Padding of the robot's link spheres in the self-filter (m)."
     )
+    decoy_guard_m: float = Field(
+        0.4,
+        ge=0,
+        description="Within this distance of the robot a cluster counts for the closest pair "
+        "even when the detector showed it is not a person (m).",
+    )
     thermal_camera: str = Field("thermal", description="Camera id of the thermal camera.")
     frame_set_tolerance_s: float = Field(
         0.02, gt=0, description="Depth frames this close in time form one frame set (s)."

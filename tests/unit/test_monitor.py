@@ -50,6 +50,32 @@ def test_nobody_in_view_is_full_speed():
     assert decision.k == 1.0 and decision.terms is None and decision.reason == "no person in view"
 
 
+def test_a_person_lost_from_view_near_the_robot_holds_it_stopped_for_a_while():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0).k < 1.0
+    for lost_s, k in [(0.02, 0.0), (0.5, 0.0), (1.0, 0.0), (1.05, 1.0), (1.5, 1.0)]:
+        capture = 9.98 + lost_s
+        robot = RobotStatus(capture + 0.01, 0.3)
+        decision = monitor.decide(ClosestMeasurement(capture, present=False), robot,
+                                  capture + 0.02)  # fmt: skip
+        assert decision.k == k, lost_s
+    assert decision.reason == "no person in view"
+    # One lost far from the robot (beyond nu*S) is not held.
+    assert monitor.decide(_closest(distance=3.0, capture_s=20.0), RobotStatus(20.0, 0.3),
+                          20.0).k == 1.0  # fmt: skip
+    after = monitor.decide(ClosestMeasurement(20.05, present=False), RobotStatus(20.05, 0.3),
+                           20.06)  # fmt: skip
+    assert after.k == 1.0
+
+
+def test_the_lost_person_hold_reason_names_where_the_person_was():
+    monitor = SafetyMonitor()
+    monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
+    decision = monitor.decide(ClosestMeasurement(9.99, present=False), ROBOT, 10.0)
+    assert decision.mode == "fail_safe"
+    assert decision.reason == "person lost from view 0.60 m from the robot 0.01 s ago"
+
+
 def test_constant_mode_is_the_iso_baseline():
     monitor = SafetyMonitor(MonitorConfig(mode="constant"))
     # Robot moving towards the human at 0.5 m/s, the ISO example's figures: S ~ 1.20 m.

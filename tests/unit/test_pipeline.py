@@ -65,12 +65,28 @@ def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
     assert set(result.stage_ms) >= {"foreground", "self_filter", "clustering", "closest", "kalman"}
     warm = np.concatenate([c.temperatures_c for c in result.clusters])
     assert np.nanmax(warm) > 33.0, "skin is seen by the thermal camera"
-    # Once the detector says the cluster is not a person, it no longer counts.
+
+
+@pytest.mark.parametrize("guard_m", [0.0, 10.0])
+def test_a_cluster_shown_not_a_person_counts_only_within_the_decoy_guard(setup, guard_m):
+    cameras, thermal, geometry, spheres, links = setup
+    verdicts = VerdictBook(confirmations=1)
+    pipeline = PerceptionPipeline(PerceptionConfig(decoy_guard_m=guard_m), cameras, thermal,
+                                  verdicts)  # fmt: skip
+    cell = Workcell(ProceduralEpisodes(3), seed=13, decoys=False)
+    for i in range(5):
+        frames = cell.step(10.0 + i / 30, geometry)
+        result = pipeline.process(frames.depth_mm, spheres, links, 10.0 + i / 30)
     owner = next(c for c in result.clusters if c.cluster_id == result.closest_cluster_id)
-    verdicts.record(result.closest_cluster_id, 0.1, t, len(owner.points))
-    frames = cell.step(t + 1 / 30, geometry)
-    later = pipeline.process(frames.depth_mm, spheres, links, t + 1 / 30)
-    assert later.closest is None or later.closest_cluster_id != result.closest_cluster_id
+    verdicts.record(owner.cluster_id, 0.1, 10.0, len(owner.points))
+    frames = cell.step(10.0 + 5 / 30, geometry)
+    later = pipeline.process(frames.depth_mm, spheres, links, 10.0 + 5 / 30)
+    labels = {c.cluster_id: c.label for c in later.clusters}
+    assert labels[owner.cluster_id] == "not_person"
+    if guard_m == 0.0:  # shown not a person: it no longer counts
+        assert later.closest is None or later.closest_cluster_id != owner.cluster_id
+    else:  # within the guard it counts whatever the detector said
+        assert later.closest_cluster_id == owner.cluster_id
 
 
 def test_a_tool_in_hand_is_cold_and_the_skin_warm(setup):
