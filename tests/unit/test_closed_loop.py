@@ -3,7 +3,16 @@
 import numpy as np
 import pytest
 
-from tools.scenarios.closed_loop import ScenarioConfig, cycles_without_person, run_scenario
+from services.safety_fis.separation import SeparationParameters
+from tools.scenarios.closed_loop import (
+    ScenarioConfig,
+    ScenarioResult,
+    Series,
+    cycles_without_person,
+    ideal_decision,
+    run_scenario,
+)
+from tools.scenarios.report import summarise, write_report
 
 SHORT = ScenarioConfig(duration_s=2.5)
 
@@ -38,3 +47,45 @@ def test_a_worker_the_detector_misses_again_and_again_is_still_a_person():
     result = run_scenario(203, "fis")
     assert result.contacts == 0 and result.separation_violations == 0
     assert result.min_true_distance_moving_m > 0.1
+
+
+def test_the_ideal_bound_stops_on_the_true_distance_against_the_floor_of_s():
+    params = SeparationParameters()
+    floor = params.static_margin  # S with alpha = 0
+    assert ideal_decision(None, params).k == 1.0
+    assert ideal_decision(floor - 0.01, params).k == 0.0
+    assert 0.0 < ideal_decision(1.5 * floor, params).k < 1.0
+    assert ideal_decision(params.nu * floor + 0.01, params).k == 1.0
+    assert ideal_decision(-0.02, params).distance_m == 0.0  # a contact is no distance at all
+
+
+def test_the_ideal_bound_runs_a_scenario_without_perception():
+    result = run_scenario(3, "ideal", ScenarioConfig(duration_s=4.0))
+    assert result.mode == "ideal"
+    assert result.separation_violations == 0 and result.contacts == 0
+    # It decides on the simulator's truth: wherever the worker is in view, S is the floor.
+    separation = np.array(result.series.separation)
+    assert np.allclose(separation[np.isfinite(separation)], SeparationParameters().static_margin)
+
+
+def _result(mode, stop_s, cycles):
+    return ScenarioResult(
+        seed=1, mode=mode, duration_s=16.0, min_margin_m=0.1, max_override_age_s=0.05,
+        min_frame_margin_m=0.1, separation_violations=0, min_true_distance_moving_m=0.3,
+        contacts=0, stop_time_s=stop_s, reduced_time_s=1.0, cycles=cycles,
+        worker_present_s=15.0, series=Series(),
+    )  # fmt: skip
+
+
+def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path):
+    results = [_result("fis", 6.0, 1.0), _result("constant", 12.0, 0.5),
+               _result("ideal", 3.0, 1.6)]  # fmt: skip
+    summary = summarise(results, ScenarioConfig())
+    assert summary["fis_vs_constant"]["stop_time_reduction"] == pytest.approx(0.5)
+    assert not summary["fis_vs_constant"]["stop_time_goal_met"]
+    assert summary["ideal_vs_constant"]["stop_time_reduction"] == pytest.approx(0.75)
+    assert summary["ideal_vs_constant"]["stop_time_goal_met"]
+    free = summary["cycles_without_person"]
+    assert summary["ideal_vs_constant"]["ideal_cycle_time_ratio"] == pytest.approx(free / 1.6)
+    write_report(results, summary, tmp_path)
+    assert "ideal bound" in (tmp_path / "report.md").read_text()

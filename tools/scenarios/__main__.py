@@ -4,10 +4,12 @@
 
 Runs every seed in the FIS mode and in the constant-S ISO/TS 15066 baseline (the same
 worker, motions, tools and decoys for both), in lockstep and in process: the simulator, the
-perception pipeline with its person detector, the safety monitor and the robot bridge's gate,
-watchdog and governor. Prints the aggregates and writes summary.json, report.md and the
-plots (figs. 15, 17, 18) to --out. Exit code 1 if any run broke the separation invariant or
-had a contact.
+perception pipeline with its person detector, the safety monitor and the robot bridge's
+gate, watchdog and governor. `--modes fis,constant,ideal` adds the ideal bound: the true
+distance in place of perception and S at its floor B + C + Z_S + Z_R, the least stop time
+any monitor of this family reaches in these scenarios. Prints the aggregates and writes
+summary.json, report.md and the plots (figs. 15, 17, 18) to --out. Exit code 1 if any run
+broke the separation invariant or had a contact.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument("--seeds", type=int, default=50, help="scenarios (seeds first..)")
     parser.add_argument("--first-seed", type=int, default=1)
-    parser.add_argument("--modes", default="fis,constant", help="comma-separated")
+    parser.add_argument("--modes", default="fis,constant",
+                        help="comma-separated, from fis, constant and ideal (the bound: true "
+                        "distance, S at its floor)")  # fmt: skip
     parser.add_argument("--duration", type=float, default=ScenarioConfig.duration_s,
                         help="seconds per scenario")  # fmt: skip
     parser.add_argument("--latency", type=float, default=ScenarioConfig.latency_s,
@@ -43,8 +47,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
-    if args.seeds < 1 or not modes or any(m not in ("fis", "constant") for m in modes):
-        print("need --seeds >= 1 and --modes from fis,constant", file=sys.stderr)
+    if args.seeds < 1 or not modes or any(m not in ("fis", "constant", "ideal") for m in modes):
+        print("need --seeds >= 1 and --modes from fis,constant,ideal", file=sys.stderr)
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
     seeds = range(args.first_seed, args.first_seed + args.seeds)

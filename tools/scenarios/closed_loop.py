@@ -1,13 +1,19 @@
 """One closed-loop scenario, in process and in lockstep: simulator, perception, safety, robot.
 
-Consumes a seed, the safety mode (fis or the constant ISO/TS 15066 baseline) and the
-scenario settings; produces the run's time series and metrics. Every frame period (30 Hz)
-the simulated cell is rendered around the robot's current pose, the perception pipeline
-finds the people and the tracked closest pair, the safety monitor decides the speed override,
-and the robot controller advances through the frame period in control periods (125 Hz) with
-the same gate, watchdog and governor as the robot bridge. The override computed from a frame
-is applied `latency_s` after that frame's capture: the loop's reaction time, which the
-monitor's T_R must cover. Deterministic for a seed: no clock, no threads, no bus.
+Consumes a seed, the safety mode (fis, the constant ISO/TS 15066 baseline, or the ideal
+bound) and the scenario settings; produces the run's time series and metrics. Every frame
+period (30 Hz) the simulated cell is rendered around the robot's current pose, the
+perception pipeline finds the people and the tracked closest pair, the safety monitor
+decides the speed override, and the robot controller advances through the frame period in
+control periods (125 Hz) with the same gate, watchdog and governor as the robot bridge. The
+override computed from a frame is applied `latency_s` after that frame's capture: the loop's
+reaction time, which the monitor's T_R must cover. Deterministic for a seed: no clock, no
+threads, no bus.
+
+The ideal mode is not a monitor but the bound any monitor of this family meets: perception
+replaced by the simulator's true distance and alpha at 0, so S is its floor B + C + Z_S +
+Z_R. Whatever stops it stops every separation monitor with these terms; its stop time is
+the least any of them can reach in the scenario.
 
 The scenario (randomised by the seed): a worker with a random body walks in, works at the
 table (reaches into the six boxes, a screwdriver in hand at times) near the robot, and walks
@@ -29,9 +35,15 @@ from services.robot_bridge.speed_governor import SpeedGovernor
 from services.robot_bridge.trajectory import default_sia5d_task
 from services.safety_fis.monitor import (
     ClosestMeasurement,
+    Decision,
     MonitorConfig,
     RobotStatus,
     SafetyMonitor,
+)
+from services.safety_fis.separation import (
+    SeparationParameters,
+    protective_separation,
+    speed_override,
 )
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
@@ -42,7 +54,7 @@ from services.workcell_sim.worker import Worker
 from services.workcell_sim.world import Workcell
 from tools.simcell import depth_cameras, pinhole, robot_geometry
 
-Mode = Literal["fis", "constant"]
+Mode = Literal["fis", "constant", "ideal"]
 
 
 @dataclass(frozen=True)
@@ -117,7 +129,9 @@ class ClosedLoop:
         self.controller = SimulatedController(self.model, default_sia5d_task(self.model))
         self.governor = SpeedGovernor(config.stop_time_s, config.rise_rate_per_s)
         self.arbiter = OverrideArbiter(config.watchdog_timeout_s, int(0.1e9))
-        self.monitor = SafetyMonitor(MonitorConfig(mode=mode))
+        self.monitor = SafetyMonitor(
+            MonitorConfig(mode="constant" if mode == "constant" else "fis")
+        )
         # The background: the empty cell with the robot at its initial pose (the worker and
         # the decoys are brought in later, as a service that starts first would see it).
         empty = Workcell(None, seed=seed + 1, decoys=False)
@@ -193,12 +207,17 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         geometry = robot_geometry(loop.model, q)
         centres, radii, links = loop.model.link_spheres(q)
         frames = loop.cell.step(t, geometry)
-        perception = loop.pipeline.process(
-            frames.depth_mm, np.column_stack([centres, radii]), links, t,
-            frames.temperature_c["thermal"],
-        )  # fmt: skip
-        decision = loop.monitor.decide(loop.measurement(perception, q, q_dot, t),
-                                       RobotStatus(t, config.stop_time_s), t)  # fmt: skip
+        truth = frames.truth.min_distance_m
+        perception = None
+        if mode == "ideal":
+            decision = ideal_decision(truth, loop.monitor.config.separation)
+        else:
+            perception = loop.pipeline.process(
+                frames.depth_mm, np.column_stack([centres, radii]), links, t,
+                frames.temperature_c["thermal"],
+            )  # fmt: skip
+            decision = loop.monitor.decide(loop.measurement(perception, q, q_dot, t),
+                                           RobotStatus(t, config.stop_time_s), t)  # fmt: skip
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
         loop.pending.append(_Pending(t + config.latency_s, t, loop.seq, decision.k, margin))
@@ -206,7 +225,6 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         moving = applied > 0.0 and float(np.linalg.norm(q_dot)) > 1e-6
         if moving:
             frame_margins.append(margin)
-        truth = frames.truth.min_distance_m
         if moving and truth is not None:
             true_moving.append(truth)
             contacts += truth <= 0.0
@@ -215,9 +233,10 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         elif applied < 1.0:
             reduced_s += frame_dt
         present_s += frame_dt if frames.truth.worker_present else 0.0
-        alpha_old = loop.monitor.alpha_without_temperature(decision)
+        alpha_old = loop.monitor.alpha_without_temperature(decision) if perception else None
         _record(series, t, decision, alpha_old, applied, truth, q_dot)
-        loop.check_persons(t, frames, perception)
+        if perception is not None:
+            loop.check_persons(t, frames, perception)
         loop.advance(t, t + frame_dt)
     task = loop.controller.task
     # The separation invariant: the robot moves only on an override whose measurement had
@@ -235,6 +254,16 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         stop_time_s=stop_s, reduced_time_s=reduced_s,
         cycles=loop.controller.tau / task.period, worker_present_s=present_s, series=series,
     )  # fmt: skip
+
+
+def ideal_decision(true_distance_m: float | None, params: SeparationParameters) -> Decision:
+    """k from the true distance with S at its floor (alpha = 0): the ideal bound."""
+    if true_distance_m is None:
+        return Decision(1.0, "fis", "ideal: nobody in the cell", None, None, 0.0)
+    terms = protective_separation(0.0, 0.0, 0.0, params)
+    distance = max(0.0, true_distance_m)
+    k = speed_override(distance, terms.s, params.nu)
+    return Decision(k, "fis", "ideal: true distance, S at its floor", terms, distance, 0.0)
 
 
 def _record(series: Series, t, decision, alpha_old, applied, truth, q_dot) -> None:

@@ -80,18 +80,24 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "cycle_time_ratio": free_cycles / cycles if cycles > 0 else math.inf,
         }
     modes = summary["modes"]
-    if "fis" in modes and "constant" in modes:
-        baseline = modes["constant"]["mean_stop_time_s"]
-        reduction = 1.0 - modes["fis"]["mean_stop_time_s"] / baseline if baseline > 0 else 0.0
-        summary["fis_vs_constant"] = {
-            "stop_time_reduction": reduction,
-            "goal_stop_time_reduction": GOAL_STOP_REDUCTION,
-            "stop_time_goal_met": reduction >= GOAL_STOP_REDUCTION,
-            "fis_cycle_time_ratio": modes["fis"]["cycle_time_ratio"],
-            "goal_cycle_time_ratio": GOAL_CYCLE_RATIO,
-            "cycle_time_goal_met": modes["fis"]["cycle_time_ratio"] <= GOAL_CYCLE_RATIO,
-        }
+    for mode in ("fis", "ideal"):
+        if mode in modes and "constant" in modes:
+            summary[f"{mode}_vs_constant"] = _versus_constant(modes, mode)
     return summary
+
+
+def _versus_constant(modes: dict, mode: str) -> dict:
+    baseline = modes["constant"]["mean_stop_time_s"]
+    reduction = 1.0 - modes[mode]["mean_stop_time_s"] / baseline if baseline > 0 else 0.0
+    ratio = modes[mode]["cycle_time_ratio"]
+    return {
+        "stop_time_reduction": reduction,
+        "goal_stop_time_reduction": GOAL_STOP_REDUCTION,
+        "stop_time_goal_met": reduction >= GOAL_STOP_REDUCTION,
+        f"{mode}_cycle_time_ratio": ratio,
+        "goal_cycle_time_ratio": GOAL_CYCLE_RATIO,
+        "cycle_time_goal_met": ratio <= GOAL_CYCLE_RATIO,
+    }
 
 
 def write_report(results: list[ScenarioResult], summary: dict, out: Path) -> None:
@@ -143,6 +149,15 @@ def _markdown(summary: dict) -> str:
             f"{'met' if versus['stop_time_goal_met'] else 'NOT met'}). Cycle time with the FIS "
             f"{versus['fis_cycle_time_ratio']:.2f}x the cycle with nobody present (goal "
             f"{GOAL_CYCLE_RATIO}x: {'met' if versus['cycle_time_goal_met'] else 'NOT met'}).",
+        ]
+    ideal = summary.get("ideal_vs_constant")
+    if ideal:
+        lines += [
+            "",
+            f"The ideal bound (true distance, S at its floor B + C + Z_S + Z_R): stop time "
+            f"{100 * ideal['stop_time_reduction']:.1f} % lower than constant S, cycle time "
+            f"{ideal['ideal_cycle_time_ratio']:.2f}x: the least stop time of any monitor with "
+            f"eq. 2, these terms and this k(d) in these scenarios.",
         ]
     return "\n".join(lines) + "\n"
 
