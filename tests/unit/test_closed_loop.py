@@ -12,7 +12,7 @@ from tools.scenarios.closed_loop import (
     ideal_decision,
     run_scenario,
 )
-from tools.scenarios.report import summarise, write_report
+from tools.scenarios.report import Journal, run_many, summarise, write_report
 
 SHORT = ScenarioConfig(duration_s=2.5)
 
@@ -87,5 +87,21 @@ def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path)
     assert summary["ideal_vs_constant"]["stop_time_goal_met"]
     free = summary["cycles_without_person"]
     assert summary["ideal_vs_constant"]["ideal_cycle_time_ratio"] == pytest.approx(free / 1.6)
-    write_report(results, summary, tmp_path)
+    write_report(results, summary, tmp_path, ScenarioConfig(duration_s=0.5))
     assert "ideal bound" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "fig17_separation_fis.png").exists()  # its series run anew
+
+
+def test_a_journal_keeps_finished_runs_and_a_later_run_takes_them_up(tmp_path):
+    config = ScenarioConfig(duration_s=0.5)
+    journal = Journal(tmp_path / "runs.jsonl", config)
+    first = run_many([4, 5], ("fis",), config, journal=journal)
+    assert len(journal.path.read_text().splitlines()) == 2
+    with journal.path.open("a") as file:
+        file.write('{"code": "cut sh')  # the last line of a run that was stopped
+    again = run_many([4, 5], ("fis",), config, journal=Journal(journal.path, config))
+    assert [r.stop_time_s for r in again] == [r.stop_time_s for r in first]
+    assert [r.series.t for r in again] == [[], []], "taken from the journal, not run"
+    other = ScenarioConfig(duration_s=0.4)  # other settings: nothing is taken up
+    assert run_many([4], ("fis",), other, journal=Journal(journal.path, other))[0].series.t
+    assert Journal(journal.path, config, fresh=True).done() == {}

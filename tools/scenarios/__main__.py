@@ -10,6 +10,10 @@ distance in place of perception and S at its floor B + C + Z_S + Z_R, the least 
 any monitor of this family reaches in these scenarios. Prints the aggregates and writes
 summary.json, report.md and the plots (figs. 15, 17, 18) to --out. Exit code 1 if any run
 broke the separation invariant or had a contact.
+
+Each run's metrics go to --out/runs.jsonl as it ends, stamped with a digest of the code and
+the scenario settings: a long run that is stopped keeps what it did, and the same command
+again (same code, same settings) takes those runs up and does only the rest.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from pathlib import Path
 
 from tools.progress import print_progress
 from tools.scenarios.closed_loop import ScenarioConfig
-from tools.scenarios.report import run_many, summarise, write_report
+from tools.scenarios.report import Journal, run_many, summarise, write_report
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,6 +45,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="capture-to-applied latency of the loop (s)")  # fmt: skip
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes")
     parser.add_argument("--out", type=Path, default=Path("out/scenarios"))
+    parser.add_argument("--fresh", action="store_true",
+                        help="run every scenario again: forget the journal of --out "
+                        "(runs.jsonl), whose runs are otherwise taken up when the code and "
+                        "settings are the same")  # fmt: skip
     return parser
 
 
@@ -52,15 +60,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    journal = Journal(args.out / "runs.jsonl", config, fresh=args.fresh)
     results = run_many(
         seeds,
         modes,
         config,
         jobs=args.jobs,
         progress=lambda d, t: print_progress(d, t, "scenarios"),
+        journal=journal,
     )
     summary = summarise(results, config)
-    write_report(results, summary, args.out)
+    write_report(results, summary, args.out, config)
     print((args.out / "report.md").read_text())
     print(f"written: {args.out}/summary.json, report.md, fig15/17/18 PNGs")
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())

@@ -4,15 +4,18 @@ Consumes scenario results (FIS mode and the constant-S baseline on the same seed
 the aggregate metrics (separation violations, contacts, margins, stop and cycle time against
 the baseline and against the cell with nobody in it), a JSON summary, a markdown table and
 the plots of Costanzo et al.'s figs. 15 (alpha with and without temperature), 17 (d, S, nu*S
-and k over time) and 18 (where the constant-S baseline stops the robot).
+and k over time) and 18 (where the constant-S baseline stops the robot). A `Journal` keeps
+each run's metrics as it ends, for a long run to be stopped and taken up again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import ExitStack
 from dataclasses import asdict
 from pathlib import Path
 
@@ -22,9 +25,12 @@ from tools.scenarios.closed_loop import (
     Mode,
     ScenarioConfig,
     ScenarioResult,
+    Series,
     cycles_without_person,
     run_scenario,
 )
+
+REPOSITORY = Path(__file__).resolve().parents[2]
 
 GOAL_STOP_REDUCTION = 0.60
 GOAL_CYCLE_RATIO = 1.25
@@ -34,28 +40,78 @@ def _run(args: tuple[int, Mode, ScenarioConfig]) -> ScenarioResult:
     return run_scenario(*args)
 
 
+def code_digest(root: Path = REPOSITORY) -> str:
+    """Digest of the code a scenario runs (common/, services/, tools/, the detector weights):
+    a journal's results are reused only by the same code."""
+    digest = hashlib.sha256()
+    for folder in ("common", "services", "tools"):
+        for path in sorted((root / folder).rglob("*")):
+            if path.suffix in (".py", ".pt") and "__pycache__" not in path.parts:
+                digest.update(str(path.relative_to(root)).encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+class Journal:
+    """Each finished run's metrics, one JSON line as it ends: a long run that stops keeps
+    what it did, and a later run with the same code and settings takes those runs up."""
+
+    def __init__(self, path: Path, config: ScenarioConfig, fresh: bool = False) -> None:
+        self.path = path
+        self._stamp = {"code": code_digest(), "config": asdict(config)}
+        if fresh and path.exists():
+            path.unlink()
+
+    def done(self) -> dict[tuple[int, str], ScenarioResult]:
+        """The runs already journaled by this code with these settings (without series)."""
+        if not self.path.exists():
+            return {}
+        runs = {}
+        for line in self.path.read_text().splitlines():
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:  # a line cut short when the last run was stopped
+                continue
+            if {k: entry.get(k) for k in self._stamp} == self._stamp:
+                result = ScenarioResult(**entry["result"], series=Series())
+                runs[(result.seed, result.mode)] = result
+        return runs
+
+    def add(self, result: ScenarioResult) -> None:
+        metrics = {k: v for k, v in asdict(result).items() if k != "series"}
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as file:
+            file.write(json.dumps({**self._stamp, "result": metrics}) + "\n")
+
+
 def run_many(
     seeds: Iterable[int],
     modes: tuple[Mode, ...],
     config: ScenarioConfig,
     jobs: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    journal: Journal | None = None,
 ) -> list[ScenarioResult]:
-    """Every (seed, mode), in `jobs` processes; results in (seed, mode) order."""
+    """Every (seed, mode), in `jobs` processes; results in (seed, mode) order. With a
+    journal, runs it holds are taken from it and new ones added to it as they end."""
     work = [(seed, mode, config) for seed in seeds for mode in modes]
-    results: list[ScenarioResult] = []
-    if jobs <= 1:
-        for result in map(_run, work):
-            results.append(result)
+    results = journal.done() if journal is not None else {}
+    todo = [w for w in work if (w[0], w[1]) not in results]
+    done = len(work) - len(todo)
+    if progress is not None and done:
+        progress(done, len(work))
+    with ExitStack() as stack:
+        mapper = map
+        if jobs > 1 and len(todo) > 1:
+            mapper = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
+        for result in mapper(_run, todo):
+            results[(result.seed, result.mode)] = result
+            if journal is not None:
+                journal.add(result)
+            done += 1
             if progress is not None:
-                progress(len(results), len(work))
-        return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for result in pool.map(_run, work):
-            results.append(result)
-            if progress is not None:
-                progress(len(results), len(work))
-    return results
+                progress(done, len(work))
+    return [results[(seed, mode)] for seed, mode, _ in work]
 
 
 def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
@@ -100,7 +156,9 @@ def _versus_constant(modes: dict, mode: str) -> dict:
     }
 
 
-def write_report(results: list[ScenarioResult], summary: dict, out: Path) -> None:
+def write_report(
+    results: list[ScenarioResult], summary: dict, out: Path, config: ScenarioConfig
+) -> None:
     out.mkdir(parents=True, exist_ok=True)
     runs = [{k: v for k, v in asdict(r).items() if k != "series"} for r in results]
     (out / "summary.json").write_text(
@@ -108,6 +166,8 @@ def write_report(results: list[ScenarioResult], summary: dict, out: Path) -> Non
     )
     (out / "report.md").write_text(_markdown(summary))
     example = _example(results)
+    if example is not None and not example[0].series.t:  # taken from a journal: run again
+        example = tuple(run_scenario(r.seed, r.mode, config) for r in example)
     if example is not None:
         _plot_alpha(example[0], out / "fig15_alpha_temperature.png")
         _plot_separation(example[0], out / "fig17_separation_fis.png")
