@@ -3,7 +3,9 @@
 Runs `python -m tools.scenarios` on --seeds scenarios (default 1000) in the FIS mode and the
 constant-S baseline, and prints the aggregate against the goals: zero separation violations
 and contacts, stop time at least 60 % lower than the baseline, cycle time at most 1.25x the
-cycle with nobody present. About 12 s per scenario and mode on one core of this machine.
+cycle with nobody present. About 10-12 s per scenario and mode on one core of this machine
+(1,000 seeds in one mode: 100 minutes on 2 cores). Each run is journaled as it ends
+(--out/runs.jsonl): stopped, the same command with the same code takes up where it was.
 
     python benchmarks/bench_closed_loop.py --seeds 1000 --jobs 2 --out out/closed_loop
 """
