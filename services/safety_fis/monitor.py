@@ -13,7 +13,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
 - constant: the ISO/TS 15066 baseline, S with the constant human speed and alpha = 1.
 - fail_safe (k = 0): no closest-point measurement yet or one older than its timeout, a stale
   robot state, an input that is not finite, or a person lost from view within nu*S of the
-  robot less than `lost_person_hold_s` ago. The reason says which.
+  robot (nobody measured, or only something further than they could have gone) for less
+  than `lost_person_hold_s` of valid measurements. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -65,7 +66,8 @@ class MonitorConfig:
     latency_window: int = 500
     prediction_timeout_s: float = 0.3
     # A person lost from view while within nu*S (slowing or stopped) holds the robot stopped
-    # this long: a worker does not vanish beside the robot, perception lost them.
+    # for this long of valid measurements without them: a worker does not vanish beside the
+    # robot, perception lost them.
     lost_person_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -139,7 +141,9 @@ class SafetyMonitor:
         self.config = config or MonitorConfig()
         self._fis = fis or RiskFactorFis()
         self._latencies: deque[float] = deque(maxlen=self.config.latency_window)
-        self._last_near: tuple[float, float] | None = None  # (capture, d) of a person < nu*S
+        self._near: tuple[float, float] | None = None  # (capture, d): last seen within nu*S
+        self._lost_since: float | None = None  # first capture that could not be that person
+        self._last_lost_capture = -math.inf
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -182,25 +186,44 @@ class SafetyMonitor:
         if not math.isfinite(robot_age) or robot_age > self.config.robot_state_timeout_s:
             return _stop(f"robot state {robot_age:.3f} s old (timeout "
                          f"{self.config.robot_state_timeout_s} s)", age)  # fmt: skip
+        lost = self._lost_person(closest)
+        if lost is not None:
+            return _stop(lost, age)
         if not closest.present:
-            return self._nobody_in_view(closest.capture_s, age)
+            return Decision(1.0, self.config.mode, "no person in view", None, None, age)
         try:
             decision = self._separation_decision(closest, robot, age)
         except ValueError as error:
             return _stop(f"invalid input: {error}", age)
-        self._last_near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+        self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
         return self._with_prediction(decision, robot, prediction, now_s)
 
-    def _nobody_in_view(self, capture_s: float, age: float) -> Decision:
-        """Full speed, unless a person within nu*S was lost from view a moment ago."""
-        if self._last_near is not None:
-            seen_s, distance = self._last_near
-            lost_for = capture_s - seen_s
-            if lost_for <= self.config.lost_person_hold_s:
-                return _stop(f"person lost from view {distance:.2f} m from the robot "
-                             f"{lost_for:.2f} s ago", age)  # fmt: skip
-            self._last_near = None
-        return Decision(1.0, self.config.mode, "no person in view", None, None, age)
+    def _lost_person(self, closest: ClosestMeasurement) -> str | None:
+        """Why the robot is held for a person last seen within nu*S, or None.
+
+        The measurement cannot be that person when it has nobody, or its closest point is
+        further than they could have gone since (2.0 m/s, plus Z_S): another cluster far
+        away, while the near one is hidden. The hold ends after `lost_person_hold_s` of
+        such valid measurements, or when one could be the person again.
+        """
+        if self._near is None or (closest.present and not math.isfinite(closest.distance_m)):
+            return None  # an invalid distance is stopped (and not counted) as invalid input
+        seen_s, distance = self._near
+        params = self.config.separation
+        reach = distance + params.human_speed_near * max(closest.capture_s - seen_s, 0.0)
+        if closest.present and closest.distance_m <= reach + params.z_s:
+            self._lost_since = None
+            return None
+        # The hold counts measurements, not time: a gap in them starts it again.
+        gap = closest.capture_s - self._last_lost_capture
+        if self._lost_since is None or gap > self.config.closest_timeout_s:
+            self._lost_since = closest.capture_s
+        self._last_lost_capture = closest.capture_s
+        if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
+            self._near = self._lost_since = None
+            return None
+        return (f"person lost from view {distance:.2f} m from the robot "
+                f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

@@ -50,22 +50,45 @@ def test_nobody_in_view_is_full_speed():
     assert decision.k == 1.0 and decision.terms is None and decision.reason == "no person in view"
 
 
+def _lost_frames(monitor, first_s, count, make=lambda t: ClosestMeasurement(t, present=False)):
+    """k of `count` frames at 30 Hz from `first_s` on, each decided as it arrives."""
+    ks = []
+    for i in range(count):
+        t = first_s + i / 30
+        ks.append(monitor.decide(make(t), RobotStatus(t + 0.005, 0.3), t + 0.01).k)
+    return ks
+
+
 def test_a_person_lost_from_view_near_the_robot_holds_it_stopped_for_a_while():
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
     assert monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0).k < 1.0
-    for lost_s, k in [(0.02, 0.0), (0.5, 0.0), (1.0, 0.0), (1.05, 1.0), (1.5, 1.0)]:
-        capture = 9.98 + lost_s
-        robot = RobotStatus(capture + 0.01, 0.3)
-        decision = monitor.decide(ClosestMeasurement(capture, present=False), robot,
-                                  capture + 0.02)  # fmt: skip
-        assert decision.k == k, lost_s
-    assert decision.reason == "no person in view"
+    ks = _lost_frames(monitor, 10.0, 40)
+    assert ks[:31] == [0.0] * 31, "held for 1 s of frames without the person"
+    assert ks[31:] == [1.0] * 9
     # One lost far from the robot (beyond nu*S) is not held.
     assert monitor.decide(_closest(distance=3.0, capture_s=20.0), RobotStatus(20.0, 0.3),
                           20.0).k == 1.0  # fmt: skip
-    after = monitor.decide(ClosestMeasurement(20.05, present=False), RobotStatus(20.05, 0.3),
-                           20.06)  # fmt: skip
-    assert after.k == 1.0
+    assert _lost_frames(monitor, 20.05, 3) == [1.0] * 3
+
+
+def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hold():
+    monitor = SafetyMonitor()
+    monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
+    # Another cluster 2.5 m away: the person 0.6 m away cannot have got there in 1/30 s.
+    far = _lost_frames(monitor, 10.0, 5, lambda t: _closest(distance=2.5, capture_s=t))
+    assert far == [0.0] * 5
+    # A closest point they could have reached is the person again: an ordinary decision.
+    seen = monitor.decide(_closest(distance=0.9, capture_s=10.2), RobotStatus(10.2, 0.3), 10.21)
+    assert seen.mode == "fis" and seen.k > 0.0
+
+
+def test_a_gap_in_the_measurements_starts_the_hold_again():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
+    assert _lost_frames(monitor, 10.0, 20) == [0.0] * 20  # 0.63 s of frames without them
+    # Perception silent for 2 s (the monitor stops on the stale input meanwhile): the hold
+    # does not run out in the gap, it needs 1 s of frames again.
+    assert _lost_frames(monitor, 12.6, 30) == [0.0] * 30
 
 
 def test_the_lost_person_hold_reason_names_where_the_person_was():
@@ -82,8 +105,10 @@ def test_constant_mode_is_the_iso_baseline():
     decision = monitor.decide(_closest(distance=1.5, v_r=(0.5, 0, 0)), ROBOT, 10.0)
     assert decision.terms.s == pytest.approx(1.198, abs=1e-3)
     assert 0.0 < decision.k < 1.0 and decision.mode == "constant"
-    assert monitor.decide(_closest(distance=1.1, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 0.0
-    assert monitor.decide(_closest(distance=2.5, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 1.0
+    fresh = SafetyMonitor(MonitorConfig(mode="constant"))
+    assert fresh.decide(_closest(distance=1.1, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 0.0
+    fresh = SafetyMonitor(MonitorConfig(mode="constant"))
+    assert fresh.decide(_closest(distance=2.5, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 1.0
 
 
 def test_fis_mode_slows_more_for_a_fast_approach_and_for_skin():
@@ -106,8 +131,8 @@ def test_the_override_never_exceeds_what_the_inputs_allow():
     """k is 0 inside S whatever the mode, and S holds the robot's own braking distance."""
     rng = np.random.default_rng(3)
     for mode in ("fis", "constant"):
-        monitor = SafetyMonitor(MonitorConfig(mode=mode))
         for _ in range(300):
+            monitor = SafetyMonitor(MonitorConfig(mode=mode))  # independent instants
             closest = _closest(
                 distance=rng.uniform(0, 3), v_h=rng.uniform(-2, 2, 3),
                 v_r=rng.uniform(-1.5, 1.5, 3), temperature=rng.uniform(20, 40),

@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import ExitStack
 from dataclasses import asdict
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -41,15 +42,25 @@ def _run(args: tuple[int, Mode, ScenarioConfig]) -> ScenarioResult:
 
 
 def code_digest(root: Path = REPOSITORY) -> str:
-    """Digest of the code a scenario runs (common/, services/, tools/, the detector weights):
+    """Digest of what a scenario runs: every file of common/, services/ and tools/ (code,
+    robot spheres, detector weights) and the versions of the libraries that compute:
     a journal's results are reused only by the same code."""
     digest = hashlib.sha256()
+    for package in ("numpy", "scipy", "torch"):
+        digest.update(f"{package} {_version(package)}".encode())
     for folder in ("common", "services", "tools"):
         for path in sorted((root / folder).rglob("*")):
-            if path.suffix in (".py", ".pt") and "__pycache__" not in path.parts:
+            if path.is_file() and "__pycache__" not in path.parts:
                 digest.update(str(path.relative_to(root)).encode())
                 digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
+
+
+def _version(package: str) -> str:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return "absent"
 
 
 class Journal:
