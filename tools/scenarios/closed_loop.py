@@ -12,8 +12,8 @@ threads, no bus.
 
 The ideal mode is not a monitor but the bound any monitor of this family meets: perception
 replaced by the simulator's true distance and alpha at 0, so S is its floor B + C + Z_S +
-Z_R. Whatever stops it stops every separation monitor with these terms; its stop time is
-the least any of them can reach in the scenario.
+Z_R. Whatever stops it stops every separation monitor with these terms that never takes
+the distance larger than it is; its stop time is the least any of them can reach.
 
 The scenario (randomised by the seed): a worker with a random body walks in, works at the
 table (reaches into the six boxes, a screwdriver in hand at times) near the robot, and walks

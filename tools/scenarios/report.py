@@ -227,8 +227,9 @@ def _markdown(summary: dict) -> str:
             "",
             f"The ideal bound (true distance, S at its floor B + C + Z_S + Z_R): stop time "
             f"{100 * ideal['stop_time_reduction']:.1f} % lower than constant S, cycle time "
-            f"{ideal['ideal_cycle_time_ratio']:.2f}x: the least stop time of any monitor with "
-            f"eq. 2, these terms and this k(d) in these scenarios.",
+            f"{ideal['ideal_cycle_time_ratio']:.2f}x: the least stop time in these scenarios "
+            f"of any monitor with eq. 2, these terms and this k(d) that never overestimates "
+            f"the distance.",
         ]
     return "\n".join(lines) + "\n"
 
