@@ -103,6 +103,14 @@ def parser() -> argparse.ArgumentParser:
         "many times as fast, comma-separated, e.g. 0.75,1.33 (retimed, not re-rendered)",
     )
     evaluate.add_argument(
+        "--turns",
+        type=_turns,
+        default=(),
+        help="with --ue-adl: also train on every training trial, as recorded and mirrored, by "
+        "a person standing turned by each of these angles (degrees, anticlockwise seen from "
+        "above), comma-separated, e.g. 10",
+    )
+    evaluate.add_argument(
         "--sim-episodes",
         type=int,
         default=50,
@@ -138,6 +146,16 @@ def _tempos(text: str) -> tuple[float, ...]:
     if any(not 0.25 <= t <= 4.0 or t == 1.0 for t in tempos):
         raise argparse.ArgumentTypeError(f"tempos must be in [0.25, 4] and not 1: {text!r}")
     return tempos
+
+
+def _turns(text: str) -> tuple[float, ...]:
+    try:
+        turns = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if any(not 0.0 < abs(a) <= 45.0 for a in turns):
+        raise argparse.ArgumentTypeError(f"turns must be in [-45, 45] degrees and not 0: {text!r}")
+    return turns
 
 
 def _max_features(text: str) -> str | int:
@@ -295,6 +313,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 f"participants both trained and tested on: {set(train_ids) & set(test_ids)}"
             )
         views = reports.AUGMENTED_VIEWS if args.augment else reports.AS_RECORDED
+        views = (*views, *reports.turned_views(args.turns))
         views = (*views, *reports.retimed_views(views, args.tempos))
         train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, views)
         test_sources = reports.ue_adl_sources(args.ue_adl, test_ids)
@@ -305,6 +324,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             "test_participants": test_ids,
             "augmented_training_trials": args.augment,
             "training_tempos": list(args.tempos),
+            "training_turns_deg": list(args.turns),
         }
     else:
         sources = reports.procedural_sources(range(1000, 1000 + args.sim_episodes), EPISODE_S)

@@ -909,7 +909,9 @@ class MocapReplay:
     found next to the trial's file. ``mirrored`` replays the default placement in a mirror
     (`Placement.mirrored`): the reach of the other hand to the other side; the keypoints keep
     their recorded names, so ``hand`` is still the moving hand's keypoint. ``scale`` replays
-    a person that much larger (or smaller), scaled about the resting hands' midpoint.
+    a person that much larger (or smaller), scaled about the resting hands' midpoint;
+    ``yaw_deg`` one standing turned that much (anticlockwise seen from above) about the
+    vertical through the midpoint of the shoulders at rest.
     """
 
     def __init__(
@@ -922,6 +924,7 @@ class MocapReplay:
         snap: bool = True,
         mirrored: bool = False,
         scale: float = 1.0,
+        yaw_deg: float = 0.0,
     ) -> None:
         if trial.side not in SIDES:
             raise ValueError(f"{trial.info.name}: a replay needs a task trial with a side")
@@ -957,6 +960,8 @@ class MocapReplay:
         self.dims = measured_dimensions(self.centres)
         if scale != 1.0:
             self._rescale(scale)
+        if yaw_deg != 0.0:
+            self._turn(yaw_deg)
         region = region_of(self.target) if trial.task in ("F", "A") else -1
         self.truth = ReachTruth(
             region, self.timing.start / trial.rate_hz, self.timing.end / trial.rate_hz, self.hand
@@ -969,6 +974,19 @@ class MocapReplay:
         self.poses = centre + scale * (self.poses - centre)
         self.target = centre + scale * (self.target - centre)
         self.dims = self.dims.scaled(scale)
+
+    def _turn(self, yaw_deg: float) -> None:
+        """The same person standing turned: every pose rotated about the vertical through
+        the midpoint of the shoulders at rest."""
+        rest = 0.5 * sum(_rest_point(self.centres[f"{side}_shoulder"], self.rate_hz)
+                         for side in "lr")  # fmt: skip
+        if not np.isfinite(rest).all():
+            rest = _resting_hands_midpoint(self.centres)
+        centre = self.placement.apply(rest) * np.array([1.0, 1.0, 0.0])
+        c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+        turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self.poses = (self.poses - centre) @ turn.T + centre
+        self.target = (self.target - centre) @ turn.T + centre
 
     @property
     def rate_hz(self) -> float:

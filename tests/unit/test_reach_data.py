@@ -19,6 +19,7 @@ from tools.reach_data.report import (
     View,
     cache_key,
     retimed_views,
+    turned_views,
     ue_adl_sources,
 )
 from tools.reach_data.simulate import (
@@ -96,6 +97,26 @@ def test_a_rescaled_trial_is_a_similar_person_about_the_resting_hands():
     assert np.linalg.norm(centres[0][0] - hands.mean(axis=0)) < 0.03
 
 
+def test_a_turned_trial_is_the_person_standing_turned_about_the_shoulders():
+    path = shared_data("ue_adl", "ADL002", "ADL002AL2.csv")
+    plain, turned = ue_adl_episode(path), ue_adl_episode(path, yaw_deg=10.0)
+    assert turned.marks == plain.marks and turned.meta["trial"] == "ADL002AL2-yaw10"
+    c, s = np.cos(np.radians(10.0)), np.sin(np.radians(10.0))
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    # turned = R (plain - c) + c about one vertical axis through the shoulders at rest, every
+    # keypoint at every time: heights unchanged, distances to the axis unchanged.
+    a0, b0 = plain.motion.pose_at(0.0).points, turned.motion.pose_at(0.0).points
+    axis = np.linalg.solve(np.eye(2) - turn[:2, :2], (b0 - a0 @ turn.T)[0, :2])
+    for t in (0.0, plain.marks[0].start_s + 0.3, plain.duration_s):
+        a, b = plain.motion.pose_at(t).points, turned.motion.pose_at(t).points
+        centre = np.r_[axis, 0.0]
+        np.testing.assert_allclose(b, (a - centre) @ turn.T + centre, atol=1e-9)
+    shoulders = a0[[KEYPOINT_INDEX["l_shoulder"], KEYPOINT_INDEX["r_shoulder"]]].mean(axis=0)
+    assert np.linalg.norm(axis - shoulders[:2]) < 0.05
+    target = np.subtract(turned.meta["target"], np.r_[axis, 0.0])
+    np.testing.assert_allclose(target, turn @ np.subtract(plain.meta["target"], np.r_[axis, 0.0]))
+
+
 def test_augmented_sources_are_each_trial_in_four_views_with_their_own_cache_keys(tmp_path):
     for name in ("ADL009FL1.csv", "ADL009DR2.csv", "ADL009_static.csv"):
         (tmp_path / name).write_text("")
@@ -124,6 +145,16 @@ def test_retimed_views_are_the_trial_at_its_own_size_at_each_tempo(tmp_path):
     # A retimed copy is made from the same rendering as the trial at its own tempo.
     plain_and_mirrored = ue_adl_sources(tmp_path, ["ADL009"], AUGMENTED_VIEWS[:2])
     assert {s.rendered for s in sources} == set(plain_and_mirrored)
+
+
+def test_turned_views_are_the_trial_and_its_mirror_turned_with_their_own_names(tmp_path):
+    (tmp_path / "ADL009FL1.csv").write_text("")
+    views = turned_views((10.0,))
+    assert views == [View(False, yaw_deg=10.0), View(True, yaw_deg=10.0)]
+    sources = ue_adl_sources(tmp_path, ["ADL009"], (*AUGMENTED_VIEWS, *views))
+    assert [s.name for s in sources][-2:] == ["ADL009FL1-yaw10", "ADL009FL1-mirrored-yaw10"]
+    keys = {cache_key(s, FeatureConfig(), LabelConfig()) for s in sources}
+    assert len(keys) == len(sources)
 
 
 def test_a_cache_key_follows_the_trial_file_s_content_not_its_times(tmp_path):

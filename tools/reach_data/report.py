@@ -61,11 +61,13 @@ class Source:
     mirrored: bool = False  # a UE ADL trial seen in a mirror (training data of the other hand)
     scale: float = 1.0  # a UE ADL trial by a person this much larger (training data)
     tempo: float = 1.0  # ... moving this much faster (training data; retimed, not re-rendered)
+    yaw_deg: float = 0.0  # ... standing turned this much (training data)
 
     @property
     def name(self) -> str:
         if self.kind == "ue_adl":
-            return Path(self.path).stem + view_suffix(self.mirrored, self.scale, self.tempo)
+            suffix = view_suffix(self.mirrored, self.scale, self.tempo, self.yaw_deg)
+            return Path(self.path).stem + suffix
         return f"seed{self.seed:05d}"
 
     @property
@@ -76,11 +78,12 @@ class Source:
 
 class View(NamedTuple):
     """How a UE ADL trial is replayed: mirrored, by a person `scale` times as large,
-    `tempo` times as fast."""
+    `tempo` times as fast, standing turned by `yaw_deg`."""
 
     mirrored: bool = False
     scale: float = 1.0
     tempo: float = 1.0
+    yaw_deg: float = 0.0
 
 
 AS_RECORDED = (View(),)
@@ -88,6 +91,11 @@ AS_RECORDED = (View(),)
 # and by a person 8 % smaller and (mirrored) one 8 % larger: three people taught little about
 # a fourth of another size and stance.
 AUGMENTED_VIEWS = (View(), View(mirrored=True), View(scale=0.92), View(True, 1.08))
+
+
+def turned_views(turns_deg: Sequence[float]) -> list[View]:
+    """The trial as recorded and mirrored, by a person standing turned by each angle."""
+    return [View(mirrored, yaw_deg=a) for a in turns_deg for mirrored in (False, True)]
 
 
 def retimed_views(views: Sequence[View], tempos: Sequence[float]) -> list[View]:
@@ -102,7 +110,8 @@ def ue_adl_sources(
     trials = [t for t in list_trials(Path(root), list(participants)) if not t.is_static]
     if not trials:
         raise FileNotFoundError(f"no UE ADL trials of {', '.join(participants)} under {root}")
-    return [Source("ue_adl", str(t.path), mirrored=v.mirrored, scale=v.scale, tempo=v.tempo)
+    return [Source("ue_adl", str(t.path), mirrored=v.mirrored, scale=v.scale, tempo=v.tempo,
+                   yaw_deg=v.yaw_deg)
             for t in trials if t.task is not None for v in views]  # fmt: skip
 
 
@@ -126,7 +135,7 @@ def cache_key(source: Source, features: FeatureConfig, labelling: LabelConfig) -
     if source.kind == "ue_adl":
         fields["path"] = str(Path(source.path).resolve())  # the same file by any path
         stamp = content_digest(fields["path"])  # not its times: a copy of the data is the data
-    for name, default in (("mirrored", False), ("scale", 1.0), ("tempo", 1.0)):
+    for name, default in (("mirrored", False), ("scale", 1.0), ("tempo", 1.0), ("yaw_deg", 0.0)):
         if fields[name] == default:
             del fields[name]  # keys made before the field existed stay valid
     text = json.dumps(
@@ -145,8 +154,9 @@ def record(source: Source, labelling: LabelConfig | None = None) -> Recording:
         _RECORDER = SimulatedRecorder()
     if source.kind == "ue_adl":
         return record_ue_adl(
-            _RECORDER, source.path, labelling, mirrored=source.mirrored, scale=source.scale
-        )
+            _RECORDER, source.path, labelling, mirrored=source.mirrored, scale=source.scale,
+            yaw_deg=source.yaw_deg,
+        )  # fmt: skip
     return _RECORDER.record(procedural_episode(source.seed, source.duration_s))
 
 
@@ -321,6 +331,9 @@ def markdown(report: dict) -> str:
     people = ", ".join(report.get("train_participants", []))
     if people and report.get("augmented_training_trials"):
         people += ", each trial also mirrored and rescaled"
+    turns = report.get("training_turns_deg") or []
+    if people and turns:
+        people += ", and turned by " + ", ".join(f"{a:g}" for a in turns) + " deg"
     lines = [
         "# Reach-region prediction: evaluation", "",
         f"Data: {report.get('data')}; trained on {training['frames']} frames of "

@@ -134,25 +134,31 @@ def procedural_episode(seed: int, duration_s: float = 40.0) -> Episode:
     )
 
 
-def ue_adl_episode(path: str | Path, *, mirrored: bool = False, scale: float = 1.0) -> Episode:
+def ue_adl_episode(
+    path: str | Path, *, mirrored: bool = False, scale: float = 1.0, yaw_deg: float = 0.0
+) -> Episode:
     """One UE ADL trial at the station; its reach marked at the detected movement start.
 
     `mirrored`: the trial in a mirror on the station's centre line, the reach of the other
     hand to the other side (a left reach forward becomes a right reach forward). `scale`: by
-    a person that much larger or smaller (about the resting hands)."""
+    a person that much larger or smaller (about the resting hands). `yaw_deg`: by one standing
+    turned that much, anticlockwise seen from above."""
     info = parse_trial_name(path)
-    replay = MocapReplay(read_vicon_csv(path), snap=False, mirrored=mirrored, scale=scale)
+    replay = MocapReplay(
+        read_vicon_csv(path), snap=False, mirrored=mirrored, scale=scale, yaw_deg=yaw_deg
+    )
     side = MIRRORED_SIDE[info.side] if mirrored else info.side
     label = UE_ADL_REGIONS.get((info.task, side), NO_REGION)
     start_s, end_s = replay.timing.start / replay.rate_hz, replay.timing.end / replay.rate_hz
     meta = {
         "source": "ue_adl",
-        "trial": info.name + view_suffix(mirrored, scale),
+        "trial": info.name + view_suffix(mirrored, scale, yaw_deg=yaw_deg),
         "participant": info.subject,
         "task": info.task,
         "side": side,
         "mirrored": mirrored,
         "scale": scale,
+        "yaw_deg": yaw_deg,
         "target": replay.target.tolist(),
         "gaps": replay.gap_report.summary(),
     }
@@ -162,11 +168,12 @@ def ue_adl_episode(path: str | Path, *, mirrored: bool = False, scale: float = 1
     )  # fmt: skip
 
 
-def view_suffix(mirrored: bool, scale: float, tempo: float = 1.0) -> str:
+def view_suffix(mirrored: bool, scale: float, tempo: float = 1.0, yaw_deg: float = 0.0) -> str:
     """What a trial's name gets for a replay other than as recorded."""
     return (
         ("-mirrored" if mirrored else "")
         + ("" if scale == 1.0 else f"-x{scale:g}")
+        + ("" if yaw_deg == 0.0 else f"-yaw{yaw_deg:g}")
         + ("" if tempo == 1.0 else f"-tempo{tempo:g}")
     )
 
@@ -193,8 +200,10 @@ def record_ue_adl(
     *,
     mirrored: bool = False,
     scale: float = 1.0,
+    yaw_deg: float = 0.0,
 ) -> Recording:
     """One UE ADL trial through the pipeline, its target box where the hand settles."""
-    recording = recorder.record(ue_adl_episode(path, mirrored=mirrored, scale=scale))
+    episode = ue_adl_episode(path, mirrored=mirrored, scale=scale, yaw_deg=yaw_deg)
+    recording = recorder.record(episode)
     recording.regions = settled_target_regions(recording, labelling or LabelConfig())
     return recording
