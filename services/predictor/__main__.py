@@ -174,6 +174,12 @@ def _training_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trees", type=int, default=100)
     p.add_argument("--max-depth", type=int, default=None)
     p.add_argument(
+        "--min-samples-leaf",
+        type=int,
+        default=1,
+        help="frames a leaf of a tree holds at least (1: grown until pure)",
+    )
+    p.add_argument(
         "--max-features",
         type=_max_features,
         default=None,
@@ -229,6 +235,7 @@ def _train_config(args: argparse.Namespace):
     return TrainConfig(
         trees=args.trees,
         max_depth=args.max_depth,
+        min_samples_leaf=args.min_samples_leaf,
         test_fraction=args.test_fraction,
         seed=args.seed,
         jobs=args.jobs,

@@ -110,7 +110,8 @@ def train_model(
     known = {k: v for k, v in regions.items() if k in labels}
     model = RegionModel(forest, features, labelling, weight, regions=known)
     report = {**summary(dataset, train, test, model), **report, "trees": config.trees,
-              "max_features": config.max_features, "no_region_weight": weight}  # fmt: skip
+              "max_features": config.max_features, "min_samples_leaf": config.min_samples_leaf,
+              "no_region_weight": weight}  # fmt: skip
     return replace(model, info={**(info or {}), "training": report}), report
 
 
