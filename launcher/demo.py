@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -81,16 +82,47 @@ def observer_session(endpoint: str, credentials: Credentials | None, timeout_s: 
             time.sleep(0.2)
 
 
+class StopRequest:
+    """Ctrl-C or SIGTERM as a flag the launcher's loops check, within a `with` block.
+
+    A KeyboardInterrupt raised while the main thread is inside a zenoh call can be lost
+    there; the launcher then went on and restarted the services the same Ctrl-C had stopped.
+    A handler that only sets a flag loses nothing."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> StopRequest:
+        for signum in self.SIGNALS:
+            self._previous[signum] = signal.signal(signum, self._on_signal)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        self.signal = signum
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+
 def wait_alive(
     session: zenoh.Session,
     services: tuple[str, ...],
     timeout_s: float,
     supervisor: Supervisor | None = None,
+    stop: StopRequest | None = None,
 ) -> set[str]:
-    """The services that hold a liveliness token, once all do or after the timeout."""
+    """The services that hold a liveliness token, once all do, after the timeout, or once
+    `stop` is requested."""
     deadline = time.monotonic() + timeout_s
     alive: set[str] = set()
-    while time.monotonic() < deadline and alive != set(services):
+    while time.monotonic() < deadline and alive != set(services) and not stop:
         if supervisor is not None:
             supervisor.poll()
         for reply in session.liveliness().get(keys.alive_all(), timeout=1.0):
@@ -133,20 +165,25 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
     alive: set[str] = set()
     observer = None
     try:
-        session = observer_session(endpoint, credentials)
-        observer = CellObserver(session, cell)
-        alive = wait_alive(session, services, 60.0, supervisor)
-        if alive != set(services):
-            log.error("not alive after 60 s: %s", sorted(set(services) - alive))
-        progress = Progress(duration_s)
-        start = time.monotonic()
-        while (elapsed := time.monotonic() - start) < duration_s:
-            supervisor.poll()
-            progress.show(elapsed, _progress_text(observer))
-            time.sleep(0.25)
-        progress.done()
-        statuses = query_status(session, cell)
-    except KeyboardInterrupt:
+        with StopRequest() as stop:
+            session = observer_session(endpoint, credentials)
+            observer = CellObserver(session, cell)
+            alive = wait_alive(session, services, 60.0, supervisor, stop)
+            if alive != set(services) and not stop:
+                log.error("not alive after 60 s: %s", sorted(set(services) - alive))
+            progress = Progress(duration_s)
+            start = time.monotonic()
+            while (elapsed := time.monotonic() - start) < duration_s and not stop:
+                supervisor.poll()
+                progress.show(elapsed, _progress_text(observer))
+                time.sleep(0.25)
+            progress.done()
+            interrupted = bool(stop)
+            if interrupted:
+                log.warning("interrupted: stopping every process")
+            else:
+                statuses = query_status(session, cell)
+    except KeyboardInterrupt:  # before the handlers were in place
         interrupted = True
         log.warning("interrupted: stopping every process")
     except zenoh.ZError as exc:
@@ -168,12 +205,10 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
 def run_cell(out_dir: Path, cell: str, seed: int, auth: bool) -> int:
     supervisor, endpoint, _ = start_cell(out_dir, cell, seed, auth, port=7447)
     log.info("cell %s running on %s; Ctrl-C stops it", cell, endpoint)
-    try:
-        while True:
+    with contextlib.suppress(KeyboardInterrupt), StopRequest() as stop:
+        while not stop:
             supervisor.poll()
             time.sleep(0.5)
-    except KeyboardInterrupt:
-        pass
     codes = supervisor.stop()
     return 0 if all(c == 0 for c in codes.values()) else 1
 
