@@ -138,21 +138,22 @@ def parser() -> argparse.ArgumentParser:
     return top
 
 
-def _tempos(text: str) -> tuple[float, ...]:
+def _numbers(text: str) -> tuple[float, ...]:
     try:
-        tempos = tuple(float(v) for v in text.split(",") if v.strip())
+        return tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+
+
+def _tempos(text: str) -> tuple[float, ...]:
+    tempos = _numbers(text)
     if any(not 0.25 <= t <= 4.0 or t == 1.0 for t in tempos):
         raise argparse.ArgumentTypeError(f"tempos must be in [0.25, 4] and not 1: {text!r}")
     return tempos
 
 
 def _turns(text: str) -> tuple[float, ...]:
-    try:
-        turns = tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    turns = _numbers(text)
     if any(not 0.0 < abs(a) <= 45.0 for a in turns):
         raise argparse.ArgumentTypeError(f"turns must be in [-45, 45] degrees and not 0: {text!r}")
     return turns
