@@ -12,7 +12,7 @@ from tools.scenarios.closed_loop import (
     ideal_decision,
     run_scenario,
 )
-from tools.scenarios.report import Journal, run_many, summarise, write_report
+from tools.scenarios.report import Journal, code_digest, run_many, summarise, write_report
 
 SHORT = ScenarioConfig(duration_s=2.5)
 
@@ -105,3 +105,19 @@ def test_a_journal_keeps_finished_runs_and_a_later_run_takes_them_up(tmp_path):
     other = ScenarioConfig(duration_s=0.4)  # other settings: nothing is taken up
     assert run_many([4], ("fis",), other, journal=Journal(journal.path, other))[0].series.t
     assert Journal(journal.path, config, fresh=True).done() == {}
+
+
+def test_the_code_digest_covers_what_a_scenario_runs_and_not_the_predictor(tmp_path):
+    for name in ("services/safety_fis/monitor.py", "services/predictor/forest.py",
+                 "tools/simcell.py", "tools/reach_data/simulate.py"):  # fmt: skip
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("x = 1\n")
+    before = code_digest(tmp_path)
+    (tmp_path / "services/predictor/forest.py").write_text("x = 2\n")
+    (tmp_path / "tools/reach_data/simulate.py").write_text("x = 2\n")
+    assert code_digest(tmp_path) == before
+    (tmp_path / "tools/simcell.py").write_text("x = 2\n")
+    simcell_changed = code_digest(tmp_path)
+    assert simcell_changed != before
+    (tmp_path / "services/safety_fis/monitor.py").write_text("x = 2\n")
+    assert code_digest(tmp_path) != simcell_changed

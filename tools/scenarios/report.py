@@ -41,15 +41,32 @@ def _run(args: tuple[int, Mode, ScenarioConfig]) -> ScenarioResult:
     return run_scenario(*args)
 
 
+# What a scenario runs: the simulator, perception (with the detector's weights), the safety
+# monitor, the robot bridge and the scenario runner. The predictor and the offline tools are
+# left out, so work on them does not void a journal of closed-loop runs.
+SCENARIO_CODE = (
+    "common",
+    "services/robot_bridge",
+    "services/safety_fis",
+    "services/sensor_fusion",
+    "services/workcell_sim",
+    "tools/scenarios",
+    "tools/simcell.py",
+    "tools/progress.py",
+)
+
+
 def code_digest(root: Path = REPOSITORY) -> str:
-    """Digest of what a scenario runs: every file of common/, services/ and tools/ (code,
-    robot spheres, detector weights) and the versions of the libraries that compute:
-    a journal's results are reused only by the same code."""
+    """Digest of what a scenario runs: every file of `SCENARIO_CODE` (code, robot spheres,
+    detector weights) and the versions of the libraries that compute: a journal's results
+    are reused only by the same code."""
     digest = hashlib.sha256()
     for package in ("numpy", "scipy", "torch"):
         digest.update(f"{package} {_version(package)}".encode())
-    for folder in ("common", "services", "tools"):
-        for path in sorted((root / folder).rglob("*")):
+    for entry in SCENARIO_CODE:
+        top = root / entry
+        paths = [top] if top.is_file() else sorted(top.rglob("*"))
+        for path in paths:
             if path.is_file() and "__pycache__" not in path.parts:
                 digest.update(str(path.relative_to(root)).encode())
                 digest.update(path.read_bytes())
