@@ -111,6 +111,14 @@ def parser() -> argparse.ArgumentParser:
         "above), comma-separated, e.g. 10",
     )
     evaluate.add_argument(
+        "--scales",
+        type=_scales,
+        default=(),
+        help="with --ue-adl: also train on every training trial, as recorded and mirrored, by "
+        "a person this many times the size, comma-separated, e.g. 0.85,1.15 (copies --augment "
+        "already makes are not made twice)",
+    )
+    evaluate.add_argument(
         "--sim-episodes",
         type=int,
         default=50,
@@ -150,6 +158,13 @@ def _tempos(text: str) -> tuple[float, ...]:
     if any(not 0.25 <= t <= 4.0 or t == 1.0 for t in tempos):
         raise argparse.ArgumentTypeError(f"tempos must be in [0.25, 4] and not 1: {text!r}")
     return tempos
+
+
+def _scales(text: str) -> tuple[float, ...]:
+    scales = _numbers(text)
+    if any(not 0.5 <= s <= 2.0 or s == 1.0 for s in scales):
+        raise argparse.ArgumentTypeError(f"scales must be in [0.5, 2] and not 1: {text!r}")
+    return scales
 
 
 def _turns(text: str) -> tuple[float, ...]:
@@ -321,7 +336,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 f"participants both trained and tested on: {set(train_ids) & set(test_ids)}"
             )
         views = reports.AUGMENTED_VIEWS if args.augment else reports.AS_RECORDED
-        views = (*views, *reports.turned_views(args.turns))
+        scaled = [v for v in reports.scaled_views(args.scales) if v not in views]
+        views = (*views, *scaled, *reports.turned_views(args.turns))
         views = (*views, *reports.retimed_views(views, args.tempos))
         train_sources = reports.ue_adl_sources(args.ue_adl, train_ids, views)
         test_sources = reports.ue_adl_sources(args.ue_adl, test_ids)
@@ -333,6 +349,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             "augmented_training_trials": args.augment,
             "training_tempos": list(args.tempos),
             "training_turns_deg": list(args.turns),
+            "training_scales": list(args.scales),
         }
     else:
         sources = reports.procedural_sources(range(1000, 1000 + args.sim_episodes), EPISODE_S)

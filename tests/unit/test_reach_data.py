@@ -19,6 +19,7 @@ from tools.reach_data.report import (
     View,
     cache_key,
     retimed_views,
+    scaled_views,
     turned_views,
     ue_adl_sources,
 )
@@ -153,6 +154,17 @@ def test_turned_views_are_the_trial_and_its_mirror_turned_with_their_own_names(t
     assert views == [View(False, yaw_deg=10.0), View(True, yaw_deg=10.0)]
     sources = ue_adl_sources(tmp_path, ["ADL009"], (*AUGMENTED_VIEWS, *views))
     assert [s.name for s in sources][-2:] == ["ADL009FL1-yaw10", "ADL009FL1-mirrored-yaw10"]
+    keys = {cache_key(s, FeatureConfig(), LabelConfig()) for s in sources}
+    assert len(keys) == len(sources)
+
+
+def test_scaled_views_are_the_trial_and_its_mirror_rescaled_with_their_own_names(tmp_path):
+    (tmp_path / "ADL009FL1.csv").write_text("")
+    views = scaled_views((0.85, 1.15))
+    assert views == [View(False, 0.85), View(True, 0.85), View(False, 1.15), View(True, 1.15)]
+    sources = ue_adl_sources(tmp_path, ["ADL009"], (*AUGMENTED_VIEWS, *views))
+    names = [s.name for s in sources]
+    assert len(set(names)) == len(names) and names[0] == "ADL009FL1"
     keys = {cache_key(s, FeatureConfig(), LabelConfig()) for s in sources}
     assert len(keys) == len(sources)
 

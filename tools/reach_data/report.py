@@ -98,6 +98,11 @@ def turned_views(turns_deg: Sequence[float]) -> list[View]:
     return [View(mirrored, yaw_deg=a) for a in turns_deg for mirrored in (False, True)]
 
 
+def scaled_views(scales: Sequence[float]) -> list[View]:
+    """The trial as recorded and mirrored, by a person of each of `scales` times the size."""
+    return [View(mirrored, scale=s) for s in scales for mirrored in (False, True)]
+
+
 def retimed_views(views: Sequence[View], tempos: Sequence[float]) -> list[View]:
     """The views of the trial at its own size (mirrored or not) at each of `tempos`."""
     return [v._replace(tempo=t) for t in tempos for v in views if v.scale == 1.0]
