@@ -92,7 +92,8 @@ def parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="with --ue-adl: train also on every training trial seen in a mirror (the other "
-        "hand to the other side) and by a person 8 %% smaller and, mirrored, 8 %% larger; "
+        "hand to the other side), by a person 8 %% smaller and, mirrored, 8 %% larger, and by "
+        "people 15 %% smaller and larger, mirrored or not; "
         "test trials are only ever replayed as recorded",
     )
     evaluate.add_argument(
@@ -115,7 +116,7 @@ def parser() -> argparse.ArgumentParser:
         type=_scales,
         default=(),
         help="with --ue-adl: also train on every training trial, as recorded and mirrored, by "
-        "a person this many times the size, comma-separated, e.g. 0.85,1.15 (copies --augment "
+        "a person this many times the size, comma-separated, e.g. 0.8,1.2 (copies --augment "
         "already makes are not made twice)",
     )
     evaluate.add_argument(

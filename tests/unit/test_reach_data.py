@@ -160,8 +160,8 @@ def test_turned_views_are_the_trial_and_its_mirror_turned_with_their_own_names(t
 
 def test_scaled_views_are_the_trial_and_its_mirror_rescaled_with_their_own_names(tmp_path):
     (tmp_path / "ADL009FL1.csv").write_text("")
-    views = scaled_views((0.85, 1.15))
-    assert views == [View(False, 0.85), View(True, 0.85), View(False, 1.15), View(True, 1.15)]
+    views = scaled_views((0.8, 1.2))
+    assert views == [View(False, 0.8), View(True, 0.8), View(False, 1.2), View(True, 1.2)]
     sources = ue_adl_sources(tmp_path, ["ADL009"], (*AUGMENTED_VIEWS, *views))
     names = [s.name for s in sources]
     assert len(set(names)) == len(names) and names[0] == "ADL009FL1"

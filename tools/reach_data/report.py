@@ -88,9 +88,17 @@ class View(NamedTuple):
 
 AS_RECORDED = (View(),)
 # Training copies of every UE ADL trial. Each trial also by a person of the other handedness,
-# and by a person 8 % smaller and (mirrored) one 8 % larger: three people taught little about
-# a fourth of another size and stance.
-AUGMENTED_VIEWS = (View(), View(mirrored=True), View(scale=0.92), View(True, 1.08))
+# and by people 8 % and 15 % smaller and larger (the 8 % ones either way of the mirror, the
+# 15 % ones both): three people teach a forest little about a fourth of another size and
+# stance. The four UE ADL participants' shoulders are 0.25-0.34 m apart (cluster centres),
+# within 15 % of their mean, about the spread of adult shoulder breadth.
+AUGMENTED_VIEWS = (
+    View(),
+    View(mirrored=True),
+    View(scale=0.92),
+    View(True, 1.08),
+    *(View(mirrored, scale) for scale in (0.85, 1.15) for mirrored in (False, True)),
+)
 
 
 def turned_views(turns_deg: Sequence[float]) -> list[View]:
