@@ -118,7 +118,7 @@ def test_a_turned_trial_is_the_person_standing_turned_about_the_shoulders():
     np.testing.assert_allclose(target, turn @ np.subtract(plain.meta["target"], np.r_[axis, 0.0]))
 
 
-def test_augmented_sources_are_each_trial_in_four_views_with_their_own_cache_keys(tmp_path):
+def test_augmented_sources_are_each_trial_in_every_view_with_their_own_cache_keys(tmp_path):
     for name in ("ADL009FL1.csv", "ADL009DR2.csv", "ADL009_static.csv"):
         (tmp_path / name).write_text("")
     plain = ue_adl_sources(tmp_path, ["ADL009"])
