@@ -86,6 +86,11 @@ class View(NamedTuple):
     yaw_deg: float = 0.0
 
 
+def scaled_views(scales: Sequence[float]) -> list[View]:
+    """The trial as recorded and mirrored, by a person of each of `scales` times the size."""
+    return [View(mirrored, scale=s) for s in scales for mirrored in (False, True)]
+
+
 AS_RECORDED = (View(),)
 # Training copies of every UE ADL trial. Each trial also by a person of the other handedness,
 # and by people 8 % and 15 % smaller and larger (the 8 % ones either way of the mirror, the
@@ -97,18 +102,13 @@ AUGMENTED_VIEWS = (
     View(mirrored=True),
     View(scale=0.92),
     View(True, 1.08),
-    *(View(mirrored, scale) for scale in (0.85, 1.15) for mirrored in (False, True)),
+    *scaled_views((0.85, 1.15)),
 )
 
 
 def turned_views(turns_deg: Sequence[float]) -> list[View]:
     """The trial as recorded and mirrored, by a person standing turned by each angle."""
     return [View(mirrored, yaw_deg=a) for a in turns_deg for mirrored in (False, True)]
-
-
-def scaled_views(scales: Sequence[float]) -> list[View]:
-    """The trial as recorded and mirrored, by a person of each of `scales` times the size."""
-    return [View(mirrored, scale=s) for s in scales for mirrored in (False, True)]
 
 
 def retimed_views(views: Sequence[View], tempos: Sequence[float]) -> list[View]:
