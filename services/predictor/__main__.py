@@ -193,8 +193,8 @@ def _training_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--min-samples-leaf",
         type=int,
-        default=1,
-        help="frames a leaf of a tree holds at least (1: grown until pure)",
+        default=None,
+        help="frames a leaf of a tree holds at least (default 5; 1: grown until pure)",
     )
     p.add_argument(
         "--max-features",
@@ -252,12 +252,16 @@ def _train_config(args: argparse.Namespace):
     return TrainConfig(
         trees=args.trees,
         max_depth=args.max_depth,
-        min_samples_leaf=args.min_samples_leaf,
         test_fraction=args.test_fraction,
         seed=args.seed,
         jobs=args.jobs,
-        **({} if args.max_features is None else {"max_features": args.max_features}),
+        **_given(max_features=args.max_features, min_samples_leaf=args.min_samples_leaf),
     )
+
+
+def _given(**options: object) -> dict[str, object]:
+    """The options set on the command line; the others keep TrainConfig's defaults."""
+    return {name: value for name, value in options.items() if value is not None}
 
 
 def cmd_record(args: argparse.Namespace) -> int:

@@ -25,7 +25,10 @@ from services.predictor.recording import enclosing_regions
 class TrainConfig:
     trees: int = 100
     max_depth: int | None = None
-    min_samples_leaf: int = 1
+    # Frames a leaf holds at least. Leaves of 5 rather than pure leaves: by the held-out
+    # training participants' score (UE ADL) 0.942 against 0.924, and a forest a third the
+    # size, so the real model keeps within the per-frame time budget.
+    min_samples_leaf: int = 5
     # Features tried at each split: scikit-learn's "sqrt" (63 of 4000), or a count.
     max_features: str | int = "sqrt"
     test_fraction: float = 0.2

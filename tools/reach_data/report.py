@@ -336,6 +336,11 @@ def write_report(report: dict, out: Path) -> list[Path]:
     return [out / "evaluation.json", out / "report.md", *plot_report(report, out)]
 
 
+def _leaves(training: dict) -> str:
+    leaf = training.get("min_samples_leaf")
+    return "" if leaf is None else f" with leaves of at least {leaf} frames"
+
+
 def markdown(report: dict) -> str:
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{100 * v:.1f}"
@@ -351,7 +356,8 @@ def markdown(report: dict) -> str:
         "# Reach-region prediction: evaluation", "",
         f"Data: {report.get('data')}; trained on {training['frames']} frames of "
         f"{training['trials']} trials{f' ({people})' if people else ''}, "
-        f"{training['trees']} trees, weight on P(-1) {training['no_region_weight']}.", "",
+        f"{training['trees']} trees{_leaves(training)}, "
+        f"weight on P(-1) {training['no_region_weight']}.", "",
         "| test participant | trials | correct from the first 40 % | 50 % |", "|---|---|---|---|",
     ]  # fmt: skip
     for name, part in report["participants"].items():
