@@ -1,15 +1,20 @@
 """Benchmark of the predictor's compiled random forest against sklearn, one sample per call.
 
-Trains a RandomForestClassifier (--trees trees, all cores for training only) on synthetic
-samples shaped like F(t): --features int8 values in {-1, 0, 1}, mostly 0, with each of 7
-classes (labels -1..5) occupying a random quarter of its prototype voxels (the prototypes
-overlap: all are drawn from the same 15 % of the voxels). Then, pinned
-to one core, times `CompiledForest.predict_proba` on single samples (mean and p99 over
---repeats calls) against the 0.05 ms goal, and sklearn's `predict_proba` on one sample (mean
-over --sklearn-repeats calls, n_jobs=1), and checks that the probabilities of both are
-identical on every test sample.
+Trains a forest as the predictor trains it (--trees trees, all cores for training only). On
+synthetic samples shaped like F(t) by default: --features int8 values in {-1, 0, 1}, mostly
+0, with each of 7 classes (labels -1..5) occupying a random quarter of its prototype voxels
+(the prototypes overlap: all are drawn from the same 15 % of the voxels). With --ue-adl, on
+the real thing instead: F(t) of the UE ADL trials replayed through the simulator, trained on
+the --train participants' trials with the default training copies (mirrored, rescaled) and
+timed on the --test participant's frames, so the forest has the size of the real model's.
+Then, pinned to one core, times `CompiledForest.predict_proba` on single samples (mean and
+p99 over --repeats calls) against the 0.05 ms goal, and sklearn's `predict_proba` on one
+sample (mean over --sklearn-repeats calls, n_jobs=1), and checks that the probabilities of
+both are identical on every test sample.
 
     python benchmarks/bench_predictor.py --trees 100 --features 4000 --samples 3000
+    python benchmarks/bench_predictor.py --ue-adl ../shared/data/ue_adl \\
+        --train ADL001,ADL002,ADL003 --test ADL004
 """
 
 from __future__ import annotations
@@ -20,15 +25,18 @@ import one_core  # first: numpy on one thread, the repository importable
 
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import sklearn
 from sklearn.ensemble import RandomForestClassifier
 
 from services.predictor.forest import CompiledForest
+from services.predictor.training import TrainConfig, forest_classifier
 
 GOAL_MS = 0.05
 SKLEARN_QUOTED_MS = 14.0  # "sklearn's predict_proba on one sample takes ~14 ms here"
@@ -69,17 +77,51 @@ def block_mean_ms(fn: Callable[[np.ndarray], object], samples: np.ndarray) -> fl
     return one_core.block_mean_s(fn, [(x,) for x in samples]) * 1e3
 
 
+def ue_adl_data(args: argparse.Namespace) -> tuple[np.ndarray, ...]:
+    """F(t) and labels of the training participants' copies and the test participant's trials."""
+    from services.predictor.dataset import build_dataset
+    from services.predictor.features import FeatureConfig
+    from services.predictor.labelling import LabelConfig
+    from tools.progress import print_progress
+    from tools.reach_data import report as reports
+
+    features, labelling = FeatureConfig(), LabelConfig()
+
+    def dataset(participants: list[str], views: Sequence, label: str):
+        sources = reports.ue_adl_sources(args.ue_adl, participants, views)
+        tables = reports.frame_tables(
+            sources,
+            features,
+            labelling,
+            args.cache,
+            os.cpu_count(),
+            lambda done, total: print_progress(done, total, label),
+        )
+        return build_dataset(tables, features)
+
+    train = dataset(args.train, reports.AUGMENTED_VIEWS, "train recordings")
+    test = dataset(args.test, reports.AS_RECORDED, "test recordings")
+    print(
+        f"UE ADL: training frames of {','.join(args.train)} (each trial in "
+        f"{len(reports.AUGMENTED_VIEWS)} copies), test frames of {','.join(args.test)}"
+    )
+    return train.features, train.labels, test.features, test.labels
+
+
 def train(args: argparse.Namespace) -> tuple[RandomForestClassifier, np.ndarray, np.ndarray]:
-    X, y, X_test, y_test = make_data(args.seed, args.samples, args.test_samples, args.features)
+    if args.ue_adl is None:
+        X, y, X_test, y_test = make_data(args.seed, args.samples, args.test_samples, args.features)
+    else:
+        X, y, X_test, y_test = ue_adl_data(args)
     t0 = time.perf_counter()
-    model = RandomForestClassifier(n_estimators=args.trees, n_jobs=-1, random_state=args.seed)
+    model = forest_classifier(TrainConfig(trees=args.trees, seed=args.seed, jobs=-1))
     model.fit(X, y)
     depths = [e.tree_.max_depth for e in model.estimators_]
     print(
-        f"trained {args.trees} trees on {args.samples} x {args.features} int8 samples, "
-        f"{len(LABELS)} classes, in {time.perf_counter() - t0:.1f} s (all cores); "
-        f"depth mean {np.mean(depths):.1f} max {max(depths)}; "
-        f"test accuracy {model.score(X_test, y_test):.3f}"
+        f"trained {args.trees} trees on {len(X)} x {X.shape[1]} int8 samples, "
+        f"{len(model.classes_)} classes, in {time.perf_counter() - t0:.1f} s (all cores); "
+        f"leaves of at least {model.min_samples_leaf}; depth mean {np.mean(depths):.1f} max "
+        f"{max(depths)}; accuracy on {len(X_test)} test samples {model.score(X_test, y_test):.3f}"
     )
     model.set_params(n_jobs=1)  # one sample per call: joblib threads would only add overhead
     return model, X_test, y_test
@@ -151,22 +193,52 @@ def bench_batch(forest: CompiledForest, X_test: np.ndarray) -> None:
     )
 
 
+def _ids(text: str) -> list[str]:
+    return [p for p in text.split(",") if p]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--trees", type=int, default=100, help="trees in the forest (100)")
-    parser.add_argument("--features", type=int, default=4000, help="features per sample (4000)")
-    parser.add_argument("--samples", type=int, default=3000, help="training samples (3000)")
-    parser.add_argument("--test-samples", type=int, default=1000, help="test samples (1000)")
+    parser.add_argument("--features", type=int, default=4000, help="features per synthetic sample (4000)")
+    parser.add_argument("--samples", type=int, default=3000, help="synthetic training samples (3000)")
+    parser.add_argument("--test-samples", type=int, default=1000, help="synthetic test samples (1000)")
     parser.add_argument(
         "--repeats", type=int, default=2000, help="single-sample compiled calls timed (2000)"
     )
     parser.add_argument(
         "--sklearn-repeats", type=int, default=50, help="single-sample sklearn calls timed (50)"
     )
-    parser.add_argument("--seed", type=int, default=1, help="seed of the synthetic data")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the data and the forest")
+    parser.add_argument(
+        "--ue-adl",
+        type=Path,
+        default=None,
+        help="a folder laid out like the UE ADL database: train and time on its real frames",
+    )
+    parser.add_argument(
+        "--train",
+        type=_ids,
+        default="ADL001,ADL002,ADL003",
+        help="participants to train on with --ue-adl (ADL001,ADL002,ADL003)",
+    )
+    parser.add_argument(
+        "--test",
+        type=_ids,
+        default="ADL004",
+        help="participants whose frames are timed with --ue-adl (ADL004)",
+    )
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("out/predictor/cache"),
+        help="rendered frame tables, shared with `python -m services.predictor evaluate`",
+    )
     args = parser.parse_args(argv)
+    if args.ue_adl is not None and not args.ue_adl.is_dir():
+        parser.error(f"--ue-adl {args.ue_adl}: no such folder")
     counts = (args.trees, args.samples, args.test_samples, args.repeats, args.sklearn_repeats)
     if min(counts) < 1 or args.features < 25:
         parser.error("counts must be at least 1 and --features at least 25")

@@ -36,8 +36,9 @@ class TrainConfig:
     jobs: int = -1
 
 
-def fit_forest(dataset: Dataset, rows: np.ndarray, config: TrainConfig) -> CompiledForest:
-    forest = RandomForestClassifier(
+def forest_classifier(config: TrainConfig) -> RandomForestClassifier:
+    """scikit-learn's forest as the predictor trains it, before fitting and compiling."""
+    return RandomForestClassifier(
         n_estimators=config.trees,
         max_depth=config.max_depth,
         min_samples_leaf=config.min_samples_leaf,
@@ -46,6 +47,10 @@ def fit_forest(dataset: Dataset, rows: np.ndarray, config: TrainConfig) -> Compi
         n_jobs=config.jobs,
         class_weight="balanced_subsample",
     )
+
+
+def fit_forest(dataset: Dataset, rows: np.ndarray, config: TrainConfig) -> CompiledForest:
+    forest = forest_classifier(config)
     forest.fit(dataset.features[rows], dataset.labels[rows])
     return CompiledForest.from_sklearn(forest)
 
