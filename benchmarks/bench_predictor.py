@@ -202,9 +202,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--trees", type=int, default=100, help="trees in the forest (100)")
-    parser.add_argument("--features", type=int, default=4000, help="features per synthetic sample (4000)")
-    parser.add_argument("--samples", type=int, default=3000, help="synthetic training samples (3000)")
-    parser.add_argument("--test-samples", type=int, default=1000, help="synthetic test samples (1000)")
+    parser.add_argument(
+        "--features", type=int, default=4000, help="features per synthetic sample (4000)"
+    )
+    parser.add_argument(
+        "--samples", type=int, default=3000, help="synthetic training samples (3000)"
+    )
+    parser.add_argument(
+        "--test-samples", type=int, default=1000, help="synthetic test samples (1000)"
+    )
     parser.add_argument(
         "--repeats", type=int, default=2000, help="single-sample compiled calls timed (2000)"
     )
