@@ -12,7 +12,11 @@ pickling sklearn objects.
 Why: the predictor classifies ONE sample per camera frame. sklearn's `predict_proba` on one
 sample pays input validation, joblib dispatch and per-tree Python calls (milliseconds for 100
 trees: about 14 ms quoted, 4-6 ms on one core in benchmarks/bench_predictor.py), against a
-budget of 0.05 ms; walking the flat arrays in one numba function costs 10-25 us. The kernels
+budget of 0.05 ms; walking the flat arrays in one numba function costs 10-25 us. A walk is a
+chain of dependent loads and unpredictable branches, so the kernel walks eight trees in lock
+step without branching (a leaf points to itself; the next node is picked by index, not by a
+jump), which lets the eight trees' memory loads overlap: on the real model's forest (0.6-2 M
+nodes, far beyond the caches) that halves the time per sample. The kernels
 are compiled eagerly for the signatures they are called with (`cache=True`, so after the first
 run it is a load from numba's cache), which makes the JIT happen at import rather than on the
 first frame; `warm_up` additionally runs each of them once.
@@ -37,15 +41,17 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 LEAF = -1  # sklearn's TREE_LEAF: children_left == children_right == -1 at a leaf
+LOCKSTEP_TREES = 8  # walked together; 4-16 are within a few per cent of each other
 _ARRAY_KEYS = ("feature", "threshold", "left", "right", "value", "roots", "classes", "n_features")
 _MAX_INDEX = np.iinfo(np.int32).max
 
 # Read-only signatures: writable arguments convert to them safely, so every caller (including
 # read-only buffers decoded from a message) hits the eagerly compiled code, never a new compile.
 _I32 = types.Array(types.int32, 1, "C", readonly=True)
-_F64 = types.Array(types.float64, 1, "C", readonly=True)
+_I32_2D = types.Array(types.int32, 2, "C", readonly=True)
+_F32_2D = types.Array(types.float32, 2, "C", readonly=True)
 _F64_2D = types.Array(types.float64, 2, "C", readonly=True)
-_TREE_ARGS = (_I32, _F64, _I32, _I32, _F64_2D, _I32)
+_TREE_ARGS = (_I32_2D, _F32_2D, _F64_2D, _I32)
 # int8 is the feature dtype; float32 is what any other input is cast to (as sklearn does).
 _INPUT_DTYPES = (np.dtype(np.int8), np.dtype(np.float32))
 _SINGLE_SIGS = [
@@ -59,36 +65,44 @@ _BATCH_SIGS = [
 
 
 @numba.njit(cache=True, nogil=True)
-def _leaf(x, feature, threshold, left, right, node):  # pragma: no cover - compiled
-    """The leaf reached from `node`; x[f] is compared as float32, as sklearn casts X."""
-    while left[node] != LEAF:
-        node = left[node] if np.float32(x[feature[node]]) <= threshold[node] else right[node]
-    return node
+def _accumulate(x, walk, split, value, roots, out):  # pragma: no cover - compiled
+    """out = mean of the trees' leaf rows, added tree by tree then divided, as sklearn does.
 
-
-@numba.njit(cache=True, nogil=True)
-def _accumulate(x, feature, threshold, left, right, value, roots, out):  # pragma: no cover
-    """out = mean of the trees' leaf rows, added tree by tree then divided, as sklearn does."""
-    for t in range(roots.size):
-        leaf = _leaf(x, feature, threshold, left, right, roots[t])
-        for k in range(out.size):
-            out[k] += value[leaf, k]
+    walk[n] = (feature, -, left, right) with leaves pointing to themselves, split[n, 1] the
+    threshold as float32 (see `_walk_table`); x[f] is compared as float32, as sklearn casts X."""
+    node = np.empty(LOCKSTEP_TREES, np.int64)
+    for first in range(0, roots.size, LOCKSTEP_TREES):
+        group = min(LOCKSTEP_TREES, roots.size - first)
+        for i in range(group):
+            node[i] = roots[first + i]
+        moved = True
+        while moved:
+            moved = False
+            for i in range(group):
+                here = node[i]
+                right = np.float32(x[walk[here, 0]]) > split[here, 1]
+                there = walk[here, 2 + np.int64(right)]
+                moved |= there != here
+                node[i] = there
+        for i in range(group):
+            for k in range(out.size):
+                out[k] += value[node[i], k]
     for k in range(out.size):
         out[k] /= roots.size
 
 
 @numba.njit(_SINGLE_SIGS, cache=True, nogil=True)
-def _proba_one(x, feature, threshold, left, right, value, roots):  # pragma: no cover
+def _proba_one(x, walk, split, value, roots):  # pragma: no cover
     out = np.zeros(value.shape[1])
-    _accumulate(x, feature, threshold, left, right, value, roots, out)
+    _accumulate(x, walk, split, value, roots, out)
     return out
 
 
 @numba.njit(_BATCH_SIGS, cache=True, nogil=True)
-def _proba_many(x, feature, threshold, left, right, value, roots):  # pragma: no cover
+def _proba_many(x, walk, split, value, roots):  # pragma: no cover
     out = np.zeros((x.shape[0], value.shape[1]))
     for i in range(x.shape[0]):
-        _accumulate(x[i], feature, threshold, left, right, value, roots, out[i])
+        _accumulate(x[i], walk, split, value, roots, out[i])
     return out
 
 
@@ -115,6 +129,7 @@ class CompiledForest:
 
     def __post_init__(self) -> None:
         _validate(self)
+        object.__setattr__(self, "_walk", _walk_table(self))
 
     @property
     def n_trees(self) -> int:
@@ -209,7 +224,8 @@ class CompiledForest:
             self.predict_proba_batch(np.zeros((2, self.n_features), dtype=dtype))
 
     def _tree_args(self) -> tuple[np.ndarray, ...]:
-        return self.feature, self.threshold, self.left, self.right, self.value, self.roots
+        walk = self._walk  # type: ignore[attr-defined]
+        return walk, walk.view(np.float32), self.value, self.roots
 
     def _as_input(self, x: NDArray[Any], ndim: int) -> np.ndarray:
         """x as a C-contiguous int8 or float32 array of the expected shape, or ValueError."""
@@ -239,6 +255,28 @@ def _tree_arrays(tree: Any, n_classes: int) -> tuple[np.ndarray, ...]:
     # returns these rows as they are; taking them unchanged keeps the sums bit-identical.
     value = tree.value[:, 0, :n_classes]
     return tree.feature, tree.threshold, tree.children_left, tree.children_right, value
+
+
+def _walk_table(f: CompiledForest) -> np.ndarray:
+    """One 16-byte row per node for the kernel: feature, threshold (float32 bits), left, right.
+
+    A leaf's children are the leaf itself (feature 0), so a walk stays put once there. The
+    threshold is the largest float32 not above sklearn's float64 one: for a float32 value v,
+    v <= t64 exactly when v <= that float32, so every comparison comes out as sklearn's."""
+    with np.errstate(over="ignore"):
+        threshold = f.threshold.astype(np.float32)
+    above = threshold.astype(np.float64) > f.threshold
+    threshold[above] = np.nextafter(threshold[above], np.float32(-np.inf))
+    walk = np.empty((f.n_nodes, 4), dtype=np.int32)
+    walk[:, 0], walk[:, 1], walk[:, 2], walk[:, 3] = (
+        f.feature,
+        threshold.view(np.int32),
+        f.left,
+        f.right,
+    )
+    leaves = np.flatnonzero(f.left == LEAF)
+    walk[leaves, 0], walk[leaves, 2], walk[leaves, 3] = 0, leaves, leaves
+    return _readonly(walk)
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

@@ -263,3 +263,25 @@ def test_single_leaf_tree() -> None:
     assert forest.n_nodes == 3  # every tree is just its root leaf
     np.testing.assert_array_equal(forest.predict_proba_batch(X), model.predict_proba(X))
     assert forest.predict(X[0]) == 4
+
+
+def test_thresholds_between_float32_values_split_as_sklearn() -> None:
+    # Continuous features: sklearn's thresholds are float64 midpoints of float32 values, most
+    # not float32 themselves; the kernel's float32 thresholds must send every value the same
+    # way, the float32 values nearest to each threshold included.
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(400, 12)).astype(np.float32)
+    y = (X[:, 0] + X[:, 1] ** 2 > 0.5).astype(int) + (X[:, 2] > 0)
+    model = RandomForestClassifier(n_estimators=11, random_state=0).fit(X, y)
+    forest = CompiledForest.from_sklearn(model)
+    inner = np.flatnonzero(forest.left != LEAF)
+    nearest = forest.threshold[inner].astype(np.float32)
+    assert np.any(nearest != forest.threshold[inner])
+    values = np.concatenate([np.nextafter(nearest, np.float32(-np.inf)), nearest,
+                             np.nextafter(nearest, np.float32(np.inf))])  # fmt: skip
+    samples = np.repeat(X[:1], values.size, axis=0)
+    samples[np.arange(values.size), np.tile(forest.feature[inner], 3)] = values
+    for batch in (X, samples):
+        expected = model.predict_proba(batch)
+        np.testing.assert_array_equal(forest.predict_proba_batch(batch), expected)
+        np.testing.assert_array_equal([forest.predict_proba(x) for x in batch], expected)
