@@ -187,12 +187,22 @@ def _max_features(text: str) -> str | int:
     return count
 
 
+def _frames_per_leaf(text: str) -> int:
+    try:
+        count = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a whole number of frames, not {text!r}") from None
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"at least 1 frame per leaf, not {count}")
+    return count
+
+
 def _training_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trees", type=int, default=100)
     p.add_argument("--max-depth", type=int, default=None)
     p.add_argument(
         "--min-samples-leaf",
-        type=int,
+        type=_frames_per_leaf,
         default=None,
         help="frames a leaf of a tree holds at least (default 5; 1: grown until pure)",
     )

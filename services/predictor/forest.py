@@ -16,7 +16,7 @@ budget of 0.05 ms; walking the flat arrays in one numba function costs 10-25 us.
 chain of dependent loads and unpredictable branches, so the kernel walks eight trees in lock
 step without branching (a leaf points to itself; the next node is picked by index, not by a
 jump), which lets the eight trees' memory loads overlap: on the real model's forest (0.6-2 M
-nodes, far beyond the caches) that halves the time per sample. The kernels
+nodes, far beyond the caches) that takes 40-50 % off the time per sample. The kernels
 are compiled eagerly for the signatures they are called with (`cache=True`, so after the first
 run it is a load from numba's cache), which makes the JIT happen at import rather than on the
 first frame; `warm_up` additionally runs each of them once.
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numba
@@ -126,6 +126,7 @@ class CompiledForest:
     roots: NDArray[np.int32]
     classes: NDArray[np.int64]
     n_features: int
+    _walk: NDArray[np.int32] = field(init=False, repr=False)  # the kernel's node rows
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -224,8 +225,7 @@ class CompiledForest:
             self.predict_proba_batch(np.zeros((2, self.n_features), dtype=dtype))
 
     def _tree_args(self) -> tuple[np.ndarray, ...]:
-        walk = self._walk  # type: ignore[attr-defined]
-        return walk, walk.view(np.float32), self.value, self.roots
+        return self._walk, self._walk.view(np.float32), self.value, self.roots
 
     def _as_input(self, x: NDArray[Any], ndim: int) -> np.ndarray:
         """x as a C-contiguous int8 or float32 array of the expected shape, or ValueError."""

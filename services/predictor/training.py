@@ -25,9 +25,9 @@ from services.predictor.recording import enclosing_regions
 class TrainConfig:
     trees: int = 100
     max_depth: int | None = None
-    # Frames a leaf holds at least. Leaves of 5 rather than pure leaves: by the held-out
-    # training participants' score (UE ADL) 0.942 against 0.924, and a forest a third the
-    # size, so the real model keeps within the per-frame time budget.
+    # Frames a leaf holds at least. 5 rather than pure leaves by the held-out training
+    # participants' score (UE ADL, forest seeds 0 and 1: 0.942 and 0.941 against 0.924 and
+    # 0.909); the forest is also a third the size.
     min_samples_leaf: int = 5
     # Features tried at each split: scikit-learn's "sqrt" (63 of 4000), or a count.
     max_features: str | int = "sqrt"
