@@ -175,26 +175,23 @@ def _turns(text: str) -> tuple[float, ...]:
     return turns
 
 
-def _max_features(text: str) -> str | int:
-    if text in ("sqrt", "log2"):
-        return text
+def _count(text: str, what: str) -> int:
+    """A whole number of at least 1 from the command line, or a usage error naming `what`."""
     try:
         count = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"sqrt, log2 or a whole number, not {text!r}") from None
+        count = 0
     if count < 1:
-        raise argparse.ArgumentTypeError(f"at least 1 feature, not {count}")
+        raise argparse.ArgumentTypeError(f"{what}: a whole number of at least 1, not {text!r}")
     return count
+
+
+def _max_features(text: str) -> str | int:
+    return text if text in ("sqrt", "log2") else _count(text, "features per split (or sqrt, log2)")
 
 
 def _frames_per_leaf(text: str) -> int:
-    try:
-        count = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a whole number of frames, not {text!r}") from None
-    if count < 1:
-        raise argparse.ArgumentTypeError(f"at least 1 frame per leaf, not {count}")
-    return count
+    return _count(text, "frames per leaf")
 
 
 def _training_options(p: argparse.ArgumentParser) -> None:

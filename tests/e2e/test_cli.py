@@ -92,3 +92,13 @@ def test_predictor_commands_fail_clearly(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"x")
     result = _run("services.predictor", "train", str(tmp_path / "bad.npz"))
     assert result.returncode == 2 and "cannot read a reach recording" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--min-samples-leaf", "0"), ("--min-samples-leaf", "x"), ("--max-features", "0")],
+)
+def test_predictor_training_counts_must_be_whole_and_positive(tmp_path, option, value):
+    result = _run("services.predictor", "train", str(tmp_path / "r.npz"), option, value)
+    assert result.returncode == 2
+    assert f"argument {option}" in result.stderr and "at least 1" in result.stderr
