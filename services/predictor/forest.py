@@ -127,10 +127,13 @@ class CompiledForest:
     classes: NDArray[np.int64]
     n_features: int
     _walk: NDArray[np.int32] = field(init=False, repr=False)  # the kernel's node rows
+    _split: NDArray[np.float32] = field(init=False, repr=False)  # the same rows, as float32
 
     def __post_init__(self) -> None:
         _validate(self)
-        object.__setattr__(self, "_walk", _walk_table(self))
+        walk = _walk_table(self)
+        object.__setattr__(self, "_walk", walk)
+        object.__setattr__(self, "_split", walk.view(np.float32))  # made once, not per frame
 
     @property
     def n_trees(self) -> int:
@@ -225,7 +228,7 @@ class CompiledForest:
             self.predict_proba_batch(np.zeros((2, self.n_features), dtype=dtype))
 
     def _tree_args(self) -> tuple[np.ndarray, ...]:
-        return self._walk, self._walk.view(np.float32), self.value, self.roots
+        return self._walk, self._split, self.value, self.roots
 
     def _as_input(self, x: NDArray[Any], ndim: int) -> np.ndarray:
         """x as a C-contiguous int8 or float32 array of the expected shape, or ValueError."""
