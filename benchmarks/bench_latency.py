@@ -5,10 +5,17 @@ depth + 1 thermal camera at 30 Hz, sensor fusion, safety FIS, robot bridge; each
 process), listens for --duration seconds and prints p50/p99 per hop, from the stamps the
 messages carry (one machine, one clock):
 
-- capture -> closest published (sensor fusion: frames in, people and the closest pair out);
+- capture -> frames sent (the simulated cameras: render, encode, send through the router;
+  timed by the arrival here of the simulator's truth message, sent right after the frames);
+- frames sent -> closest published (sensor fusion: people and the closest pair out);
 - closest published -> override published (safety FIS);
 - override published -> applied (robot bridge, at its next 125 Hz control period);
-- capture -> applied, end to end, against the goal of 10 ms p99.
+- capture -> applied, end to end, against the goal of 10 ms p99;
+- frames sent -> applied: what the services downstream of the cameras add.
+
+The capture stamp is the instant of the simulated world the frames show (taken before they
+are rendered), so the end-to-end figure includes the simulator's rendering. It also prints
+each process's share of a core over the measurement: the cell runs on 2 cores.
 
     python benchmarks/bench_latency.py --duration 30
 """
@@ -20,6 +27,8 @@ import one_core  # noqa: F401  (first: numpy on one thread, the repository impor
 # isort: split
 
 import argparse
+import itertools
+import os
 import sys
 import tempfile
 import threading
@@ -30,7 +39,7 @@ import numpy as np
 
 from common import keys
 from common.codec import CodecError, decode
-from common.messages import ClosestPoints, RobotState, SpeedOverride
+from common.messages import ClosestPoints, RobotState, SimTruth, SpeedOverride
 from launcher.demo import observer_session, start_cell, wait_alive
 from launcher.supervisor import implemented_services
 
@@ -42,10 +51,18 @@ class Stamps:
     """Publication stamps per capture stamp, for each hop's message."""
 
     def __init__(self) -> None:
+        self.frames: dict[int, int] = {}
         self.closest: dict[int, int] = {}
         self.override: dict[int, int] = {}
         self.applied: dict[int, int] = {}
         self._lock = threading.Lock()
+
+    def on_truth(self, sample) -> None:
+        arrived_ns = time.time_ns()
+        message = _decode(SimTruth, sample)
+        if message is not None:
+            with self._lock:
+                self.frames.setdefault(message.source_stamp_ns, arrived_ns)
 
     def on_closest(self, sample) -> None:
         message = _decode(ClosestPoints, sample)
@@ -73,11 +90,41 @@ def _decode(model, sample):
         return None
 
 
+# Each message's stamp along the loop, in order; a hop is the time between two neighbours.
+STAGES = ("capture", "frames sent", "closest published", "override published", "applied")
+
+
+def _hops(stamps: Stamps, start_ns: int) -> dict[str, list[float]]:
+    links = [f"{a} -> {b}" for a, b in itertools.pairwise(STAGES)]
+    hops: dict[str, list[float]] = {link: [] for link in links}
+    hops["frames sent -> applied"] = []
+    hops["capture -> applied (end to end)"] = []
+    for capture in sorted(c for c in stamps.applied if c >= start_ns):
+        times = (capture, stamps.frames.get(capture), stamps.closest.get(capture),
+                 stamps.override.get(capture), stamps.applied[capture])  # fmt: skip
+        for link, (t_a, t_b) in zip(links, itertools.pairwise(times), strict=True):
+            if t_a is not None and t_b is not None:
+                hops[link].append((t_b - t_a) / 1e6)
+        if times[1] is not None:
+            hops["frames sent -> applied"].append((times[-1] - times[1]) / 1e6)
+        hops["capture -> applied (end to end)"].append((times[-1] - capture) / 1e6)
+    return hops
+
+
+def _cpu_s(pid: int) -> float:
+    """User and system CPU seconds of a process so far (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _row(name: str, values_ms: list[float]) -> str:
     if not values_ms:
-        return f"  {name:<34} no samples"
+        return f"  {name:<40} no samples"
     v = np.array(values_ms)
-    return (f"  {name:<34} p50 {np.percentile(v, 50):7.2f} ms   p99 {np.percentile(v, 99):7.2f} ms"
+    return (f"  {name:<40} p50 {np.percentile(v, 50):7.2f} ms   p99 {np.percentile(v, 99):7.2f} ms"
             f"   ({len(v)} samples)")  # fmt: skip
 
 
@@ -89,46 +136,44 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     cell = "cell1"
+    processes = ("router", *implemented_services())
     with tempfile.TemporaryDirectory() as scratch:
         supervisor, endpoint, credentials = start_cell(Path(scratch), cell, args.seed, True)
         try:
             session = observer_session(endpoint, credentials)
-            services = implemented_services()
-            if wait_alive(session, services, 60.0, supervisor) != set(services):
+            if wait_alive(session, processes[1:], 60.0, supervisor) != set(processes[1:]):
                 print("not every service came up", file=sys.stderr)
                 return 1
             stamps = Stamps()
             subscribers = [
+                session.declare_subscriber(keys.truth(cell), stamps.on_truth),
                 session.declare_subscriber(keys.closest(cell), stamps.on_closest),
                 session.declare_subscriber(keys.override(cell), stamps.on_override),
                 session.declare_subscriber(keys.robot_state(cell), stamps.on_state),
             ]
             time.sleep(WARM_UP_S)
+            pids = {name: supervisor.pid(name) for name in processes}
+            cpu_start = {name: _cpu_s(pid) for name, pid in pids.items()}
             start_ns = time.time_ns()
             time.sleep(args.duration)
+            elapsed_s = (time.time_ns() - start_ns) / 1e9
+            cpu = {name: (_cpu_s(pid) - cpu_start[name]) / elapsed_s for name, pid in pids.items()}
             for subscriber in subscribers:
                 subscriber.undeclare()
             session.close()
         finally:
             supervisor.stop()
-    captures = sorted(c for c in stamps.applied if c >= start_ns)
-    hops = {"capture -> closest published": [], "closest -> override published": [],
-            "override -> applied (bridge)": [], "capture -> applied (end to end)": []}  # fmt: skip
-    for capture in captures:
-        closest, override = stamps.closest.get(capture), stamps.override.get(capture)
-        applied = stamps.applied[capture]
-        hops["capture -> applied (end to end)"].append((applied - capture) / 1e6)
-        if closest is not None:
-            hops["capture -> closest published"].append((closest - capture) / 1e6)
-        if closest is not None and override is not None:
-            hops["closest -> override published"].append((override - closest) / 1e6)
-        if override is not None:
-            hops["override -> applied (bridge)"].append((applied - override) / 1e6)
-    print(f"{len(captures)} frame sets with an applied override over {args.duration:.0f} s "
-          f"(every service its own process, realtime, 2 depth + 1 thermal at 30 Hz)")  # fmt: skip
+    hops = _hops(stamps, start_ns)
+    total = hops["capture -> applied (end to end)"]
+    print(f"{len(total)} frame sets with an applied override over {elapsed_s:.0f} s "
+          f"({len(total) / elapsed_s:.1f} Hz; every service its own process, realtime, "
+          f"2 depth + 1 thermal at 30 Hz)")  # fmt: skip
     for name, values in hops.items():
         print(_row(name, values))
-    total = hops["capture -> applied (end to end)"]
+    print(f"share of one core over the measurement (the machine has {os.cpu_count()}):")
+    for name, share in cpu.items():
+        print(f"  {name:<16} {100 * share:5.1f} %")
+    print(f"  {'all':<16} {100 * sum(cpu.values()):5.1f} %")
     if total:
         p99 = float(np.percentile(total, 99))
         print(
