@@ -124,8 +124,8 @@ def _row(name: str, values_ms: list[float]) -> str:
     if not values_ms:
         return f"  {name:<40} no samples"
     v = np.array(values_ms)
-    return (f"  {name:<40} p50 {np.percentile(v, 50):7.2f} ms   p99 {np.percentile(v, 99):7.2f} ms"
-            f"   ({len(v)} samples)")  # fmt: skip
+    return (f"  {name:<40} p50 {np.percentile(v, 50):6.1f}  p99 {np.percentile(v, 99):6.1f}"
+            f"  max {v.max():6.1f} ms  ({len(v)} samples)")  # fmt: skip
 
 
 def main() -> int:
