@@ -136,12 +136,13 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     cell = "cell1"
-    processes = ("router", *implemented_services())
+    services = implemented_services()
+    processes = ("router", *services)
     with tempfile.TemporaryDirectory() as scratch:
         supervisor, endpoint, credentials = start_cell(Path(scratch), cell, args.seed, True)
         try:
             session = observer_session(endpoint, credentials)
-            if wait_alive(session, processes[1:], 60.0, supervisor) != set(processes[1:]):
+            if wait_alive(session, services, 60.0, supervisor) != set(services):
                 print("not every service came up", file=sys.stderr)
                 return 1
             stamps = Stamps()
