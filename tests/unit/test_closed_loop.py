@@ -92,6 +92,19 @@ def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path)
     assert (tmp_path / "fig17_separation_fis.png").exists()  # its series run anew
 
 
+@pytest.mark.parametrize(
+    ("modes", "figures"),
+    [(("fis",), {"fig15_alpha_temperature.png", "fig17_separation_fis.png"}),
+     (("constant",), set())],
+)  # fmt: skip
+def test_a_report_of_one_mode_writes_and_names_only_the_figures_it_can(tmp_path, modes, figures):
+    results = [_result(mode, 6.0, 1.0) for mode in modes]
+    written = write_report(results, summarise(results, ScenarioConfig()), tmp_path,
+                           ScenarioConfig(duration_s=0.5))  # fmt: skip
+    assert {p.name for p in written} == {"summary.json", "report.md", *figures}
+    assert {p.name for p in tmp_path.iterdir()} == {p.name for p in written}
+
+
 def test_a_journal_keeps_finished_runs_and_a_later_run_takes_them_up(tmp_path):
     config = ScenarioConfig(duration_s=0.5)
     journal = Journal(tmp_path / "runs.jsonl", config)

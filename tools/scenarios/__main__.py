@@ -70,9 +70,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         journal=journal,
     )
     summary = summarise(results, config)
-    write_report(results, summary, args.out, config)
+    written = write_report(results, summary, args.out, config)
     print((args.out / "report.md").read_text())
-    print(f"written: {args.out}/summary.json, report.md, fig15/17/18 PNGs")
+    print("written: " + ", ".join(str(path) for path in written))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0
 

@@ -186,20 +186,28 @@ def _versus_constant(modes: dict, mode: str) -> dict:
 
 def write_report(
     results: list[ScenarioResult], summary: dict, out: Path, config: ScenarioConfig
-) -> None:
+) -> list[Path]:
+    """Write summary.json, report.md and the figures the runs allow; return what was written.
+
+    Figs. 15 and 17 need a FIS run, fig. 18 a FIS and a constant run of one seed."""
     out.mkdir(parents=True, exist_ok=True)
     runs = [{k: v for k, v in asdict(r).items() if k != "series"} for r in results]
     (out / "summary.json").write_text(
         json.dumps({**summary, "runs": runs}, indent=2, default=_json_number) + "\n"
     )
     (out / "report.md").write_text(_markdown(summary))
+    written = [out / "summary.json", out / "report.md"]
     example = _example(results)
-    if example is not None and not example[0].series.t:  # taken from a journal: run again
+    if example and not example[0].series.t:  # taken from a journal: run again
         example = tuple(run_scenario(r.seed, r.mode, config) for r in example)
-    if example is not None:
-        _plot_alpha(example[0], out / "fig15_alpha_temperature.png")
-        _plot_separation(example[0], out / "fig17_separation_fis.png")
-        _plot_stop_zones(example, out / "fig18_stop_zones.png")
+    if example:
+        written += [out / "fig15_alpha_temperature.png", out / "fig17_separation_fis.png"]
+        _plot_alpha(example[0], written[-2])
+        _plot_separation(example[0], written[-1])
+    if len(example) == 2:
+        written.append(out / "fig18_stop_zones.png")
+        _plot_stop_zones(example, written[-1])
+    return written
 
 
 def _json_number(value):
@@ -251,14 +259,15 @@ def _markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _example(results: list[ScenarioResult]) -> tuple[ScenarioResult, ScenarioResult] | None:
-    seeds = sorted({r.seed for r in results})
-    for seed in seeds:
-        fis = [r for r in results if r.seed == seed and r.mode == "fis"]
-        constant = [r for r in results if r.seed == seed and r.mode == "constant"]
-        if fis and constant:
-            return fis[0], constant[0]
-    return None
+def _example(results: list[ScenarioResult]) -> tuple[ScenarioResult, ...]:
+    """The FIS run to plot and the constant run of its seed: the first seed with both, else
+    the first FIS run alone, else nothing."""
+    fis = {r.seed: r for r in results if r.mode == "fis"}
+    constant = {r.seed: r for r in results if r.mode == "constant"}
+    both = sorted(fis.keys() & constant.keys())
+    if both:
+        return fis[both[0]], constant[both[0]]
+    return (fis[min(fis)],) if fis else ()
 
 
 def _pyplot():
