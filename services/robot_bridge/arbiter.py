@@ -9,7 +9,10 @@ override in force is the minimum k of the sources that are fresh; when none is, 
   override's age), so an override that arrives already 90 ms old keeps the robot going only
   10 ms more, not a full timeout;
 - an override that is rejected but well formed and asks for *less* speed than its source's
-  current one still lowers that source's k (it does not feed the watchdog).
+  current one still lowers that source's k (it does not feed the watchdog);
+- an override holds only while the measurement it was decided on is younger than the time
+  its S allowed for (its T_R plus one control period): a safety FIS that keeps re-deciding
+  on an old measurement, or an override that is slow to arrive, stops its source at k = 0.
 
 Watchdog times are monotonic seconds (a wall-clock step must not extend them); stamps are
 compared with the bridge's stamp clock (wall clock in realtime, simulation time in lockstep).
@@ -29,6 +32,10 @@ class _Source:
     k: float = 0.0
     fed_at: float = -math.inf
     source_stamp_ns: int | None = None
+    measurement_expires_at: float = -math.inf  # monotonic: after it, k counts as 0
+
+    def k_at(self, now_s: float) -> float:
+        return self.k if now_s <= self.measurement_expires_at else 0.0
 
 
 @dataclass(frozen=True)
@@ -46,9 +53,13 @@ class OverrideArbiter:
 
     def offer(
         self, source: str, seq: int, stamp_ns: int, k: float, source_stamp_ns: int,
-        now_stamp_ns: int, now_s: float,
+        now_stamp_ns: int, now_s: float, *, measurement_valid_s: float,
     ) -> Verdict:  # fmt: skip
-        """Pass one override through the gate; `now_s` is the monotonic time of receipt."""
+        """Pass one override through the gate; `now_s` is the monotonic time of receipt.
+
+        `measurement_valid_s`: how long after `source_stamp_ns` (its capture) the override's
+        measurement may still move the robot, the T_R its S assumed plus one control period.
+        """
         accepted, reason = self._gate.accept(seq, stamp_ns, k, now_stamp_ns, source)
         entry = self._sources.get(source)
         if not accepted:
@@ -68,6 +79,8 @@ class OverrideArbiter:
         entry.fed_at = max(entry.fed_at, made_at)
         entry.k = k
         entry.source_stamp_ns = source_stamp_ns
+        valid_ns = measurement_valid_s * 1e9 if math.isfinite(measurement_valid_s) else 0.0
+        entry.measurement_expires_at = now_s + (source_stamp_ns + valid_ns - now_stamp_ns) / 1e9
         return Verdict(True, reason)
 
     def _fresh(self, now_s: float) -> list[_Source]:
@@ -77,9 +90,14 @@ class OverrideArbiter:
         return 1.0 if self._fresh(now_s) else 0.0
 
     def k_override(self, now_s: float) -> float:
-        """The minimum k of the fresh sources; 0 when none is fresh."""
+        """The minimum k of the fresh sources (0 for one whose measurement has expired); 0
+        when none is fresh."""
         fresh = self._fresh(now_s)
-        return min(s.k for s in fresh) if fresh else 0.0
+        return min(s.k_at(now_s) for s in fresh) if fresh else 0.0
+
+    def measurement_expired(self, now_s: float) -> bool:
+        """Whether a fresh source is held at 0 because its measurement is too old."""
+        return any(s.k > 0.0 and s.k_at(now_s) == 0.0 for s in self._fresh(now_s))
 
     def age_s(self, now_s: float) -> float | None:
         """Age of the newest accepted override (from when it was made), None before any."""
@@ -87,11 +105,12 @@ class OverrideArbiter:
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
     def source_stamp_ns(self, now_s: float) -> int | None:
-        """Capture stamp behind the override in force (the freshest source's)."""
+        """Capture stamp behind the override in force: the source with the least k (of
+        those, the one fed last)."""
         fresh = self._fresh(now_s)
         if not fresh:
             return None
-        return max(fresh, key=lambda s: s.fed_at).source_stamp_ns
+        return min(fresh, key=lambda s: (s.k_at(now_s), -s.fed_at)).source_stamp_ns
 
     @property
     def sources(self) -> tuple[str, ...]:

@@ -5,7 +5,9 @@ Consumes `hrc/{cell}/safety/override` (and `hrc/{cell}/sim/clock` in lockstep); 
 that arrived through the gate (stale, out-of-order and malformed ones are rejected and
 counted), feeds the watchdog with the accepted ones, lets the governor turn
 min(k_override, k_watchdog) into the applied k, writes it to the controller's speed-override
-register, steps the controller and publishes the state with the link spheres.
+register, steps the controller and publishes the state with the link spheres. An override
+holds only while its measurement is younger than its T_R plus one control period. In
+lockstep an override stamped ahead of the control period waits for it, not rejected.
 """
 
 from __future__ import annotations
@@ -64,9 +66,11 @@ class RobotBridge:
         self._pending: list[SpeedOverride] = []
         self._newest_override_stamp = -1
         self._throttled = ThrottledLog(log)
-        self._latencies_ms: list[float] = []
+        self._latencies_ms: list[float] = []  # capture to first application, per capture
+        self._last_applied_source_ns = -1
         self._now_ns = 0 if settings.clock == "lockstep" else time.time_ns()
         self._was_moving = False
+        self._stepped = False  # lockstep: no control period run yet
 
         cell = settings.cell
         self._overrides = runtime.queue(keys.override(cell), SpeedOverride, "override")
@@ -107,12 +111,17 @@ class RobotBridge:
                 self._controller.step(self._dt)
                 state = self._state(now_ns, now_s, k_watchdog, applied)
         except Exception:
-            # Whatever failed, the register must not keep a speed the bridge no longer backs.
+            # Whatever failed, the register must not keep a speed the bridge no longer backs,
+            # and the governor must rise again from that 0, not jump back to its old speed.
             self._controller.write_speed_override(0.0)
+            self._governor.reset()
             raise
         self._last_state = state
         if publish:
             self._state_pub.put(state)
+        if self._arbiter.measurement_expired(now_s):
+            self._runtime.counters.add("measurement_expired_periods")
+        self._record_latency(state)
         self._log_transitions(applied)
         return state
 
@@ -130,10 +139,14 @@ class RobotBridge:
         for override in arrived:
             self._newest_override_stamp = max(self._newest_override_stamp, override.stamp_ns)
         pending, self._pending = [*self._pending, *arrived], []
+        if self._clock is not None:  # lockstep: an override made later waits for its period
+            self._pending = [o for o in pending if o.stamp_ns > now_ns]
+            pending = [o for o in pending if o.stamp_ns <= now_ns]
         for override in pending:
             verdict = self._arbiter.offer(
                 override.source, override.seq, override.stamp_ns, override.k,
                 override.source_stamp_ns, now_ns, now_s,
+                measurement_valid_s=override.t_r + self._dt,
             )  # fmt: skip
             if not verdict.accepted:
                 self._rejected += 1
@@ -145,7 +158,16 @@ class RobotBridge:
                 )  # fmt: skip
                 continue
             self._override = override
-            self._latencies_ms.append((now_ns - override.source_stamp_ns) / 1e6)
+
+    def _record_latency(self, state: RobotState) -> None:
+        """Capture to applied, once per capture: repeats of a decision on the same
+        measurement (heartbeats) and fail-safe stops (stamped when made) are not latency."""
+        source_ns = state.override_source_stamp_ns
+        if source_ns is None or source_ns == self._last_applied_source_ns:
+            return
+        self._last_applied_source_ns = source_ns
+        if self._override is not None and self._override.mode != "fail_safe":
+            self._latencies_ms.append((state.stamp_ns - source_ns) / 1e6)
             del self._latencies_ms[:-2048]
 
     def _state(self, now_ns: int, now_s: float, k_watchdog: float, applied: float) -> RobotState:
@@ -190,6 +212,8 @@ class RobotBridge:
             return "no override received yet (is the safety FIS running?)"
         if self._arbiter.k_watchdog(self._now_s) == 0.0:
             return f"watchdog: no valid override for {self._settings.watchdog_timeout_s} s"
+        if self._arbiter.measurement_expired(self._now_s):
+            return "the override in force rests on a measurement older than its T_R"
         return f"override k = {self._k_override:.2f} ({self._override.reason or 'no reason'})"
 
     # -- status -------------------------------------------------------------------------------
@@ -240,6 +264,11 @@ class RobotBridge:
             if tick is None:
                 continue
             steps = (tick.sim_time_ns - self._now_ns) // dt_ns
+            if steps > MAX_STEPS_PER_TICK and not self._stepped:
+                # A bridge (re)started into a running simulation joins it where it is.
+                log.info("lockstep: joining the simulation at t = %.3f s", tick.sim_time_ns / 1e9)
+                self._now_ns = tick.sim_time_ns - dt_ns
+                steps = 1
             if steps > MAX_STEPS_PER_TICK:
                 self._runtime.counters.add("ticks_rejected")
                 self._throttled.warning(
@@ -253,6 +282,17 @@ class RobotBridge:
             for i in range(max(0, steps)):
                 if stop.is_set():
                     return
-                self.control_step(self._now_ns + dt_ns, publish=i == steps - 1)
+                self._lockstep_step(self._now_ns + dt_ns, publish=i == steps - 1)
             if steps <= 0:
                 self._state_pub.put(self._last_state)
+
+    def _lockstep_step(self, now_ns: int, publish: bool) -> None:
+        """One control period of a tick; an error is logged and counted (the register is
+        already at 0), as in realtime, and the clock goes on."""
+        self._stepped = True
+        try:
+            self.control_step(now_ns, publish=publish)
+        except Exception:
+            self._now_ns = now_ns
+            self._runtime.counters.add("step_errors")
+            self._throttled.warning("step", "error in a lockstep control period", exc_info=True)

@@ -122,6 +122,11 @@ class SpeedGovernor:
             self._applied = min(self._target, self._applied + dt * self._rise_rate)
         return self._applied
 
+    def reset(self) -> None:
+        """Stopped at once: after a fault zeroed the controller's register, speed rises
+        again from 0 at the rise rate."""
+        self._applied = self._target = 0.0
+
     def stopping_time(self, k: float = 1.0) -> float:
         """Time to stop from speed scale ``k`` under the braking model."""
         return k * self._stop_time_s
@@ -141,8 +146,9 @@ def _safe_target(k_override: float, k_watchdog: float) -> float:
 
 
 def _unit_interval(k: float) -> float:
-    # NaN would slip through min()/max() (its comparisons are all false); it means "stop".
-    return 0.0 if math.isnan(k) else min(max(k, 0.0), 1.0)
+    # NaN would slip through min()/max() (its comparisons are all false) and +inf would
+    # clip to full speed: any non-finite k means "stop".
+    return min(max(k, 0.0), 1.0) if math.isfinite(k) else 0.0
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,13 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   eqs. 13-14), alpha comes from the fuzzy system on d_dot = -(v_H + v_R), p_R_dot . p_H_dot
   and the temperature, S is eq. 2 and k the C2 blend between S and nu*S.
 - constant: the ISO/TS 15066 baseline, S with the constant human speed and alpha = 1.
-- fail_safe (k = 0): no closest-point measurement yet or one older than its timeout, a stale
-  robot state, an input that is not finite, or a person lost from view within nu*S of the
-  robot (nobody measured, or only something further than they could have gone) for less
-  than `lost_person_hold_s` of valid measurements. The reason says which.
+- fail_safe (k = 0): no closest-point measurement yet, one older than its timeout or than
+  T_R (S covers the person's motion for T_R after the capture, no longer), a stale robot
+  state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
+  (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
+  a person lost from view within nu*S of the robot (nobody measured, or only something
+  further than they could have gone) for less than `lost_person_hold_s` of valid
+  measurements. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -62,6 +65,8 @@ class MonitorConfig:
     closest_timeout_s: float = 0.15  # ~4 frame periods at 30 Hz
     robot_state_timeout_s: float = 0.05  # ~6 state periods at 125 Hz
     unknown_temperature_c: float = 36.0  # no thermal reading: assume skin (the riskier)
+    # A stamp this far ahead of now is a clock out of step, not a fresh measurement.
+    max_clock_skew_s: float = 0.005
     measured_latency: bool = False
     latency_window: int = 500
     prediction_timeout_s: float = 0.3
@@ -77,6 +82,8 @@ class MonitorConfig:
             raise ValueError("lost_person_hold_s must not be negative")
         if self.latency_window < 10:
             raise ValueError("latency_window must hold at least 10 samples")
+        if not self.max_clock_skew_s >= 0:
+            raise ValueError("max_clock_skew_s must not be negative")
 
 
 @dataclass(frozen=True)
@@ -118,9 +125,10 @@ class ReachPrediction:
         return lower[self.region], upper[self.region]
 
 
-def horizon_s(params: SeparationParameters, robot: RobotStatus) -> float:
-    """How far ahead the robot's path matters: reaction plus stopping."""
-    return params.t_r + max(params.t_s, robot.stop_time_s)
+def horizon_s(params: SeparationParameters, robot: RobotStatus, t_r: float) -> float:
+    """How far ahead the robot's path matters: reaction (`t_r`, the one in force) plus
+    stopping."""
+    return t_r + max(params.t_s, robot.stop_time_s)
 
 
 @dataclass(frozen=True)
@@ -177,15 +185,16 @@ class SafetyMonitor:
         if closest is None:
             return _stop("no closest-point measurement yet", None)
         age = now_s - closest.capture_s
-        if not math.isfinite(age) or age > self.config.closest_timeout_s:
-            return _stop(f"closest point {age:.3f} s old (timeout "
-                         f"{self.config.closest_timeout_s} s)", age)  # fmt: skip
+        timeout = min(self.config.closest_timeout_s, self.reaction_time_s())
+        stale = self._stale("closest point", age, timeout)
+        if stale is not None:
+            return _stop(stale, age)
         if robot is None:
             return _stop("no robot state yet", age)
-        robot_age = now_s - robot.stamp_s
-        if not math.isfinite(robot_age) or robot_age > self.config.robot_state_timeout_s:
-            return _stop(f"robot state {robot_age:.3f} s old (timeout "
-                         f"{self.config.robot_state_timeout_s} s)", age)  # fmt: skip
+        stale = self._stale("robot state", now_s - robot.stamp_s,
+                            self.config.robot_state_timeout_s)  # fmt: skip
+        if stale is not None:
+            return _stop(stale, age)
         lost = self._lost_person(closest)
         if lost is not None:
             return _stop(lost, age)
@@ -193,10 +202,18 @@ class SafetyMonitor:
             return Decision(1.0, self.config.mode, "no person in view", None, None, age)
         try:
             decision = self._separation_decision(closest, robot, age)
+            self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+            return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
             return _stop(f"invalid input: {error}", age)
-        self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
-        return self._with_prediction(decision, robot, prediction, now_s)
+
+    def _stale(self, what: str, age: float, timeout: float) -> str | None:
+        """Why an input of this age cannot be used, or None."""
+        if not math.isfinite(age) or age > timeout:
+            return f"{what} {age:.3f} s old (timeout {timeout:.3f} s)"
+        if age < -self.config.max_clock_skew_s:
+            return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
+        return None
 
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:
         """Why the robot is held for a person last seen within nu*S, or None.
@@ -235,9 +252,14 @@ class SafetyMonitor:
                 or now_s - prediction.capture_s > self.config.prediction_timeout_s):  # fmt: skip
             return decision
         volume = prediction.region_volume()
+        spheres = np.asarray(robot.spheres_ahead, dtype=float)
         if volume is None:
             return decision
-        gap = box_to_spheres_distance(*volume, np.asarray(robot.spheres_ahead))
+        if spheres.ndim != 2 or spheres.shape[0] == 0 or spheres.shape[1] != 4:
+            raise ValueError(f"robot path spheres of shape {spheres.shape}, not (N, 4)")
+        gap = box_to_spheres_distance(*volume, spheres)
+        if not math.isfinite(gap):
+            raise ValueError(f"gap {gap} between the predicted region and the robot's path")
         k_region = speed_override(gap, decision.terms.s, self.config.separation.nu)
         if k_region >= decision.k:
             return decision

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -91,6 +92,9 @@ class SafetyFis:
                                                express=True)  # fmt: skip
         self._last: Decision | None = None
         self._last_applied_source_ns = -1
+        # Capture stamps of the overrides decided on a measurement: only those are latency
+        # (a fail-safe stop is stamped when it is made).
+        self._decided_captures: deque[int] = deque(maxlen=256)
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
@@ -108,13 +112,21 @@ class SafetyFis:
             try:
                 self.decide_and_publish()
             except Exception as error:
-                # Whatever failed, the bridge must hear a stop, not silence (its watchdog
-                # would also stop the robot, but without saying why).
-                self._runtime.counters.add("decision_errors")
-                self._throttled.warning("error", "decision failed: k = 0", exc_info=True)
-                stop_now = Decision(0.0, "fail_safe", f"decision error: {error}", None, None, None)
-                now_ns = self._now_ns(self._closest.peek(), self._robot.peek())
-                self._override_pub.put(self._message(stop_now, now_ns, now_ns))
+                self._publish_decision_error(error)
+
+    def _publish_decision_error(self, error: Exception) -> None:
+        """Whatever failed, the bridge must hear a stop with its reason, not silence (its
+        watchdog would also stop the robot, but without saying why)."""
+        self._runtime.counters.add("decision_errors")
+        self._throttled.warning("error", "decision failed: k = 0", exc_info=True)
+        stop_now = Decision(0.0, "fail_safe", f"decision error: {error}", None, None, None)
+        self._last = stop_now
+        try:
+            now_ns = self._now_ns(self._closest.peek(), self._robot.peek())
+            self._override_pub.put(self._message(stop_now, now_ns, now_ns))
+        except Exception:  # the bus itself failing: the bridge's watchdog stops the robot
+            self._runtime.counters.add("publish_errors")
+            self._throttled.warning("publish", "could not publish the stop", exc_info=True)
 
     def decide_and_publish(self) -> Decision:
         closest, robot = self._closest.peek(), self._robot.peek()
@@ -130,6 +142,8 @@ class SafetyFis:
         # A fail-safe stop rests on the absence of fresh data: it is as new as "now".
         fresh = closest is not None and decision.mode != "fail_safe"
         source_ns = closest.source_stamp_ns if fresh else now_ns
+        if fresh and (not self._decided_captures or self._decided_captures[-1] != source_ns):
+            self._decided_captures.append(source_ns)
         self._override_pub.put(self._message(decision, now_ns, source_ns))
         self._count(decision)
         self._last = decision
@@ -153,7 +167,8 @@ class SafetyFis:
         status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s)
         if not with_path:
             return status
-        horizon = horizon_s(self._monitor.config.separation, status)
+        horizon = horizon_s(self._monitor.config.separation, status,
+                            self._monitor.reaction_time_s())  # fmt: skip
         q_ahead = np.asarray(robot.q) + np.asarray(robot.q_dot) * horizon
         base = np.asarray(robot.tcp_pose) @ np.linalg.inv(self._model.tcp_pose(robot.q))
         centres, radii, _ = self._model.link_spheres(q_ahead)
@@ -164,10 +179,11 @@ class SafetyFis:
     def _record_latency(self, robot: RobotState | None) -> None:
         if robot is None or robot.override_source_stamp_ns is None:
             return
-        if robot.override_source_stamp_ns == self._last_applied_source_ns:
+        source_ns = robot.override_source_stamp_ns
+        if source_ns == self._last_applied_source_ns or source_ns not in self._decided_captures:
             return
-        self._last_applied_source_ns = robot.override_source_stamp_ns
-        self._monitor.record_apply_latency((robot.stamp_ns - robot.override_source_stamp_ns) / 1e9)
+        self._last_applied_source_ns = source_ns
+        self._monitor.record_apply_latency((robot.stamp_ns - source_ns) / 1e9)
 
     def _count(self, decision: Decision) -> None:
         counters = self._runtime.counters

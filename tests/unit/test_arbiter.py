@@ -3,8 +3,16 @@ from services.robot_bridge.arbiter import OverrideArbiter
 MS = 1_000_000
 
 
+VALID_S = 0.158  # T_R 0.15 s plus one 125 Hz control period
+
+
 def _arbiter() -> OverrideArbiter:
     return OverrideArbiter(watchdog_timeout_s=0.1, max_age_ns=100 * MS)
+
+
+def _offer(arbiter, source, seq, stamp, k, source_stamp, now_stamp, now_s, valid_s=VALID_S):
+    return arbiter.offer(source, seq, stamp, k, source_stamp, now_stamp, now_s,
+                         measurement_valid_s=valid_s)  # fmt: skip
 
 
 def test_nothing_received_means_stop():
@@ -16,12 +24,12 @@ def test_nothing_received_means_stop():
 def test_minimum_of_the_fresh_sources_and_a_dead_replica_drops_out():
     arbiter = _arbiter()
     t0 = 1_000 * MS
-    assert arbiter.offer("fis-a", 1, t0, 0.9, t0, t0, 1.0).accepted
-    assert arbiter.offer("fis-b", 1, t0, 0.4, t0, t0, 1.0).accepted
+    assert _offer(arbiter, "fis-a", 1, t0, 0.9, t0, t0, 1.0).accepted
+    assert _offer(arbiter, "fis-b", 1, t0, 0.4, t0, t0, 1.0).accepted
     assert arbiter.k_override(1.05) == 0.4
     # Only fis-a keeps publishing: once fis-b's watchdog expires, fis-a's k is in force.
     t1 = t0 + 80 * MS
-    assert arbiter.offer("fis-a", 2, t1, 0.9, t1, t1, 1.08).accepted
+    assert _offer(arbiter, "fis-a", 2, t1, 0.9, t1, t1, 1.08).accepted
     assert arbiter.k_override(1.12) == 0.9 and arbiter.k_watchdog(1.12) == 1.0
     assert arbiter.k_watchdog(1.19) == 0.0 and arbiter.k_override(1.19) == 0.0
 
@@ -30,7 +38,7 @@ def test_watchdog_counts_from_when_the_override_was_made():
     arbiter = _arbiter()
     made = 1_000 * MS
     received = made + 90 * MS  # delivered late, but not yet stale
-    assert arbiter.offer("fis", 1, made, 1.0, made, received, 5.0).accepted
+    assert _offer(arbiter, "fis", 1, made, 1.0, made, received, 5.0).accepted
     assert arbiter.k_watchdog(5.0 + 0.009) == 1.0
     assert arbiter.k_watchdog(5.0 + 0.011) == 0.0
 
@@ -38,12 +46,12 @@ def test_watchdog_counts_from_when_the_override_was_made():
 def test_a_rejected_override_asking_for_less_speed_still_lowers_k():
     arbiter = _arbiter()
     t0 = 1_000 * MS
-    arbiter.offer("fis", 5, t0, 1.0, t0, t0, 1.0)
-    verdict = arbiter.offer("fis", 4, t0 - MS, 0.2, t0, t0 + MS, 1.001)
+    _offer(arbiter, "fis", 5, t0, 1.0, t0, t0, 1.0)
+    verdict = _offer(arbiter, "fis", 4, t0 - MS, 0.2, t0, t0 + MS, 1.001)
     assert not verdict.accepted and verdict.lowered
     assert arbiter.k_override(1.002) == 0.2
     # ...but a rejected one asking for more never raises it.
-    verdict = arbiter.offer("fis", 3, t0 - 2 * MS, 1.0, t0, t0 + MS, 1.002)
+    verdict = _offer(arbiter, "fis", 3, t0 - 2 * MS, 1.0, t0, t0 + MS, 1.002)
     assert not verdict.accepted and not verdict.lowered
     assert arbiter.k_override(1.003) == 0.2
 
@@ -51,20 +59,47 @@ def test_a_rejected_override_asking_for_less_speed_still_lowers_k():
 def test_a_wall_clock_step_back_stops_the_robot():
     arbiter = _arbiter()
     t0 = 10_000 * MS
-    assert arbiter.offer("fis", 1, t0, 1.0, t0, t0, 1.0).accepted
+    assert _offer(arbiter, "fis", 1, t0, 1.0, t0, t0, 1.0).accepted
     # The wall clock steps 5 s back: new overrides look older than the last one and are
     # rejected; the watchdog runs on the monotonic clock and stops the robot on time.
     back = t0 - 5_000 * MS
     for i in range(1, 10):
         stamp = back + i * 20 * MS
-        assert not arbiter.offer("fis", 1 + i, stamp, 1.0, stamp, stamp, 1.0 + 0.02 * i).accepted
+        assert not _offer(arbiter, "fis", 1 + i, stamp, 1.0, stamp, stamp, 1.0 + 0.02 * i).accepted
     assert arbiter.k_watchdog(1.0 + 0.11) == 0.0
 
 
 def test_malformed_never_lowers_or_feeds():
     arbiter = _arbiter()
     t0 = 1_000 * MS
-    arbiter.offer("fis", 1, t0, 0.8, t0, t0, 1.0)
-    verdict = arbiter.offer("fis", 2, t0 + MS, float("nan"), t0, t0 + MS, 1.001)
+    _offer(arbiter, "fis", 1, t0, 0.8, t0, t0, 1.0)
+    verdict = _offer(arbiter, "fis", 2, t0 + MS, float("nan"), t0, t0 + MS, 1.001)
     assert not verdict.accepted and not verdict.lowered
     assert arbiter.k_override(1.002) == 0.8
+
+
+def test_an_override_holds_only_while_its_measurement_is_within_t_r():
+    arbiter = _arbiter()
+    capture = 1_000 * MS
+    made = capture + 140 * MS  # a heartbeat re-deciding on a measurement 140 ms old
+    assert _offer(arbiter, "fis", 1, made, 1.0, capture, made, 5.0).accepted
+    assert arbiter.k_override(5.017) == 1.0 and not arbiter.measurement_expired(5.017)
+    # 158 ms after the capture the measurement no longer covers the robot's motion: stop,
+    # while the watchdog (fed 19 ms ago) still counts the source as alive.
+    assert arbiter.k_override(5.019) == 0.0 and arbiter.k_watchdog(5.019) == 1.0
+    assert arbiter.measurement_expired(5.019)
+
+
+def test_a_non_finite_validity_expires_at_once():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    assert _offer(arbiter, "fis", 1, t0, 1.0, t0, t0, 1.0, valid_s=float("nan")).accepted
+    assert arbiter.k_override(1.001) == 0.0
+
+
+def test_the_source_stamp_is_that_of_the_override_in_force():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis-a", 1, t0, 0.3, t0 - 40 * MS, t0, 1.0)
+    _offer(arbiter, "fis-b", 1, t0 + MS, 0.9, t0 - 10 * MS, t0 + MS, 1.001)
+    assert arbiter.source_stamp_ns(1.002) == t0 - 40 * MS  # fis-a's k = 0.3 is in force

@@ -37,12 +37,28 @@ def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature
         (_closest(distance=math.nan), ROBOT, 10.0, "invalid input"),
         (_closest(v_h=(math.inf, 0, 0)), ROBOT, 10.0, "invalid input"),
         (_closest(capture_s=math.nan), ROBOT, 10.0, "closest point nan s old"),
+        (_closest(capture_s=10.02), ROBOT, 10.0, "closest point stamped 0.020 s in the future"),
+        (_closest(), RobotStatus(10.5, 0.3), 10.0, "robot state stamped 0.500 s in the future"),
     ],
 )
 def test_missing_stale_or_invalid_input_stops_the_robot(closest, robot, now, reason):
     decision = SafetyMonitor().decide(closest, robot, now)
     assert decision.k == 0.0 and decision.mode == "fail_safe"
     assert decision.reason.startswith(reason)
+
+
+def test_a_measurement_older_than_t_r_stops_the_robot_within_the_timeout():
+    monitor = SafetyMonitor(MonitorConfig(separation=SeparationParameters(t_r=0.1)))
+    decision = monitor.decide(_closest(capture_s=9.88), ROBOT, 10.0)  # 0.12 s < 0.15 s timeout
+    assert decision.k == 0.0 and decision.reason.startswith("closest point 0.120 s old")
+    assert "timeout 0.100 s" in decision.reason
+
+
+def test_a_robot_path_that_cannot_be_measured_against_a_prediction_stops_the_robot():
+    broken = RobotStatus(10.0, 0.3, spheres_ahead=np.zeros((0, 4)))
+    decision = SafetyMonitor().decide(_closest(distance=1.2), broken, 10.0,
+                                      ReachPrediction(9.98, 1))  # fmt: skip
+    assert decision.k == 0.0 and decision.reason.startswith("invalid input: robot path")
 
 
 def test_nobody_in_view_is_full_speed():

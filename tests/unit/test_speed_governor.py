@@ -83,12 +83,19 @@ def test_partial_slowdown_stops_at_the_target():
 @pytest.mark.parametrize(
     ("k_override", "k_watchdog", "target"),
     [(math.nan, 1.0, 0.0), (1.0, math.nan, 0.0), (-3.0, 1.0, 0.0), (7.0, 1.0, 1.0),
-     (0.6, 0.0, 0.0), (math.inf, 1.0, 1.0)],
+     (0.6, 0.0, 0.0), (math.inf, 1.0, 0.0), (1.0, -math.inf, 0.0)],
 )  # fmt: skip
-def test_target_is_the_clipped_minimum_and_nan_means_stop(k_override, k_watchdog, target):
+def test_target_is_the_clipped_minimum_and_non_finite_means_stop(k_override, k_watchdog, target):
     governor = SpeedGovernor(STOP_TIME_S, RISE_RATE, initial_k=0.5)
     governor.step(k_override, k_watchdog, DT)
     assert governor.target == target
+
+
+def test_after_a_reset_speed_rises_again_from_zero():
+    governor = SpeedGovernor(STOP_TIME_S, RISE_RATE, initial_k=1.0)
+    governor.reset()
+    assert governor.applied == 0.0
+    assert governor.step(1.0, 1.0, DT) == pytest.approx(RISE_RATE * DT)
 
 
 def test_stopping_distance_matches_the_integrated_braking_profile():

@@ -180,8 +180,10 @@ class ClosedLoop:
             while self.pending and self.pending[0].apply_s <= t:
                 entry = self.pending.pop(0)
                 made_ns = round(entry.capture_s * 1e9)
-                verdict = self.arbiter.offer("fis", entry.seq, made_ns, entry.k, made_ns,
-                                             round(t * 1e9), t)  # fmt: skip
+                verdict = self.arbiter.offer(
+                    "fis", entry.seq, made_ns, entry.k, made_ns, round(t * 1e9), t,
+                    measurement_valid_s=self.monitor.reaction_time_s() + period,
+                )  # fmt: skip
                 if verdict.accepted:
                     self.in_force = entry
             k_override = self.arbiter.k_override(t)
