@@ -139,9 +139,12 @@ class RobotBridge:
         for override in arrived:
             self._newest_override_stamp = max(self._newest_override_stamp, override.stamp_ns)
         pending, self._pending = [*self._pending, *arrived], []
-        if self._clock is not None:  # lockstep: an override made later waits for its period
-            self._pending = [o for o in pending if o.stamp_ns > now_ns]
-            pending = [o for o in pending if o.stamp_ns <= now_ns]
+        if self._clock is not None:
+            # Lockstep: an override made later in this tick waits for its period; one dated
+            # further ahead than a watchdog timeout goes to the gate (rejected as future).
+            horizon_ns = now_ns + round(self._settings.watchdog_timeout_s * 1e9)
+            self._pending = [o for o in pending if now_ns < o.stamp_ns <= horizon_ns]
+            pending = [o for o in pending if not now_ns < o.stamp_ns <= horizon_ns]
         for override in pending:
             verdict = self._arbiter.offer(
                 override.source, override.seq, override.stamp_ns, override.k,
