@@ -15,7 +15,9 @@ messages carry (one machine, one clock):
 
 The capture stamp is the instant of the simulated world the frames show (taken before they
 are rendered), so the end-to-end figure includes the simulator's rendering. It also prints
-each process's share of a core over the measurement: the cell runs on 2 cores.
+each process's share of a core over the measurement (the cell runs on 2 cores) and what the
+safety FIS and the robot bridge counted: their decisions by mode, and the control periods
+the bridge held the robot because the measurement in force was older than its T_R.
 
     python benchmarks/bench_latency.py --duration 30
 """
@@ -40,6 +42,7 @@ import numpy as np
 from common import keys
 from common.codec import CodecError, decode
 from common.messages import ClosestPoints, RobotState, SimTruth, SpeedOverride
+from common.runtime import query_status
 from launcher.demo import observer_session, start_cell, wait_alive
 from launcher.supervisor import implemented_services
 
@@ -128,6 +131,24 @@ def _row(name: str, values_ms: list[float]) -> str:
             f"  max {v.max():6.1f} ms  ({len(v)} samples)")  # fmt: skip
 
 
+SAFETY_COUNTERS = ("decisions.", "stops", "decision_errors", "measurement_expired_periods",
+                   "overrides_rejected", "step_errors")  # fmt: skip
+
+
+def _print_safety_counters(statuses) -> None:
+    """What the FIS and the bridge counted since they started (warm-up included)."""
+    print("safety counters since start (warm-up included):")
+    for status in statuses:
+        if status.service not in ("safety_fis", "robot_bridge"):
+            continue
+        counted = {k: v for k, v in sorted(status.counters.items())
+                   if k.startswith(SAFETY_COUNTERS)}  # fmt: skip
+        if status.service == "robot_bridge":
+            counted.setdefault("measurement_expired_periods", 0)
+        shown = ", ".join(f"{k} {v}" for k, v in counted.items()) or "none"
+        print(f"  {status.service:<16} {shown}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -159,6 +180,7 @@ def main() -> int:
             time.sleep(args.duration)
             elapsed_s = (time.time_ns() - start_ns) / 1e9
             cpu = {name: (_cpu_s(pid) - cpu_start[name]) / elapsed_s for name, pid in pids.items()}
+            statuses = query_status(session, cell)
             for subscriber in subscribers:
                 subscriber.undeclare()
             session.close()
@@ -175,6 +197,7 @@ def main() -> int:
     for name, share in cpu.items():
         print(f"  {name:<16} {100 * share:5.1f} %")
     print(f"  {'all':<16} {100 * sum(cpu.values()):5.1f} %")
+    _print_safety_counters(statuses)
     if total:
         p99 = float(np.percentile(total, 99))
         print(
