@@ -143,8 +143,9 @@ class RobotBridge:
             # Lockstep: an override made later in this tick waits for its period; one dated
             # further ahead than a watchdog timeout goes to the gate (rejected as future).
             horizon_ns = now_ns + round(self._settings.watchdog_timeout_s * 1e9)
-            self._pending = [o for o in pending if now_ns < o.stamp_ns <= horizon_ns]
-            pending = [o for o in pending if not now_ns < o.stamp_ns <= horizon_ns]
+            waiting = [now_ns < o.stamp_ns <= horizon_ns for o in pending]
+            self._pending = [o for o, wait in zip(pending, waiting, strict=True) if wait]
+            pending = [o for o, wait in zip(pending, waiting, strict=True) if not wait]
         for override in pending:
             verdict = self._arbiter.offer(
                 override.source, override.seq, override.stamp_ns, override.k,

@@ -252,9 +252,9 @@ class SafetyMonitor:
                 or now_s - prediction.capture_s > self.config.prediction_timeout_s):  # fmt: skip
             return decision
         volume = prediction.region_volume()
-        spheres = np.asarray(robot.spheres_ahead, dtype=float)
         if volume is None:
             return decision
+        spheres = np.asarray(robot.spheres_ahead, dtype=float)
         if spheres.ndim != 2 or spheres.shape[0] == 0 or spheres.shape[1] != 4:
             raise ValueError(f"robot path spheres of shape {spheres.shape}, not (N, 4)")
         gap = box_to_spheres_distance(*volume, spheres)
