@@ -22,8 +22,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
 min(k, k(d_region)) with d_region the gap between the region's volume (the one the prediction
-carries, else the default cell's box of that label) and the robot's link spheres now and at
-the end of the reaction-and-stopping horizon (the next path segment), and the same S.
+carries, else the default cell's box of that label) and the robot's link spheres now and
+along the reaction-and-stopping horizon (the next path segment), and the same S.
 Without a prediction the override is exactly the one above.
 
 B, the robot's stopping distance, is never taken smaller than the robot's own braking
@@ -104,8 +104,8 @@ class ClosestMeasurement:
 class RobotStatus:
     stamp_s: float
     stop_time_s: float
-    # Link spheres (N, 4) now and where the robot will be at the end of T_R + T_S on its
-    # current joint velocities: the path segment a predicted reach must keep clear of.
+    # Link spheres (N, 4) now and where the robot will be along T_R + T_S on its current
+    # joint velocities: the path segment a predicted reach must keep clear of.
     spheres_ahead: FloatArray | None = None
 
 

@@ -41,6 +41,9 @@ from services.safety_fis.settings import SafetyFisSettings
 
 log = logging.getLogger(__name__)
 SERVICE = "safety_fis"
+# Where along the reaction-and-stopping horizon the robot's path is sampled for a predicted
+# reach, besides now: a coarse sweep of the next path segment, not its swept volume.
+PATH_SAMPLES = (1 / 3, 2 / 3, 1.0)
 
 
 def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
@@ -161,20 +164,22 @@ class SafetyFis:
         return max(stamps, default=0)
 
     def _robot_status(self, robot: RobotState, with_path: bool) -> RobotStatus:
-        """The state; `with_path`: also the link spheres now and at the end of the
-        reaction-and-stopping horizon on the current joint velocities (where a predicted
-        reach must not be). Only a prediction needs that forward kinematics."""
+        """The state; `with_path`: also the link spheres now and at a third, two thirds and
+        the end of the reaction-and-stopping horizon on the current joint velocities (the
+        path segment a predicted reach must keep clear of). Only a prediction needs that
+        forward kinematics."""
         status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s)
         if not with_path:
             return status
         horizon = horizon_s(self._monitor.config.separation, status,
                             self._monitor.reaction_time_s())  # fmt: skip
-        q_ahead = np.asarray(robot.q) + np.asarray(robot.q_dot) * horizon
+        q, q_dot = np.asarray(robot.q), np.asarray(robot.q_dot)
         base = np.asarray(robot.tcp_pose) @ np.linalg.inv(self._model.tcp_pose(robot.q))
-        centres, radii, _ = self._model.link_spheres(q_ahead)
-        ahead = np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii])
-        spheres = np.vstack([np.asarray(robot.link_spheres), ahead])
-        return RobotStatus(status.stamp_s, status.stop_time_s, spheres)
+        path = [np.asarray(robot.link_spheres)]
+        for fraction in PATH_SAMPLES:
+            centres, radii, _ = self._model.link_spheres(q + q_dot * horizon * fraction)
+            path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
+        return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
 
     def _record_latency(self, robot: RobotState | None) -> None:
         if robot is None or robot.override_source_stamp_ns is None:
