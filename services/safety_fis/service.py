@@ -83,7 +83,8 @@ class SafetyFis:
         self._wake = threading.Event()
         self._closest = runtime.latest(keys.closest(settings.cell), ClosestPoints, "closest",
                                        on_message=lambda _: self._wake.set())  # fmt: skip
-        self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state")
+        self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state",
+                                     on_message=self._note_applied)  # fmt: skip
         self._clock = None
         if settings.clock == "lockstep":
             self._clock = runtime.latest(keys.sim_clock(settings.cell), SimClock, "sim_clock",
@@ -94,10 +95,13 @@ class SafetyFis:
         self._override_pub = runtime.publisher(keys.override(settings.cell), "override",
                                                express=True)  # fmt: skip
         self._last: Decision | None = None
+        # Capture-to-apply latency: the bridge's first state that applies an override decided
+        # on a measurement (a fail-safe stop is stamped when made: not latency). Noted in the
+        # robot state's callback, so no state is missed; handed to the monitor by the loop.
+        self._decided: set[int] = set()  # capture stamps decided on (set: safe to read there)
+        self._decided_order: deque[int] = deque()
         self._last_applied_source_ns = -1
-        # Capture stamps of the overrides decided on a measurement: only those are latency
-        # (a fail-safe stop is stamped when it is made).
-        self._decided_captures: deque[int] = deque(maxlen=256)
+        self._applied_latencies: deque[float] = deque(maxlen=1024)
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
@@ -133,7 +137,8 @@ class SafetyFis:
 
     def decide_and_publish(self) -> Decision:
         closest, robot = self._closest.peek(), self._robot.peek()
-        self._record_latency(robot)
+        while self._applied_latencies:
+            self._monitor.record_apply_latency(self._applied_latencies.popleft())
         now_ns = self._now_ns(closest, robot)
         prediction = self._prediction.peek()
         decision = self._monitor.decide(
@@ -145,8 +150,11 @@ class SafetyFis:
         # A fail-safe stop rests on the absence of fresh data: it is as new as "now".
         fresh = closest is not None and decision.mode != "fail_safe"
         source_ns = closest.source_stamp_ns if fresh else now_ns
-        if fresh and (not self._decided_captures or self._decided_captures[-1] != source_ns):
-            self._decided_captures.append(source_ns)
+        if fresh and source_ns not in self._decided:
+            self._decided.add(source_ns)
+            self._decided_order.append(source_ns)
+            if len(self._decided_order) > 256:
+                self._decided.discard(self._decided_order.popleft())
         self._override_pub.put(self._message(decision, now_ns, source_ns))
         self._count(decision)
         self._last = decision
@@ -181,14 +189,14 @@ class SafetyFis:
             path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
         return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
 
-    def _record_latency(self, robot: RobotState | None) -> None:
-        if robot is None or robot.override_source_stamp_ns is None:
-            return
+    def _note_applied(self, robot: RobotState) -> None:
+        """In zenoh's thread: note the latency of a newly applied decision (no blocking)."""
         source_ns = robot.override_source_stamp_ns
-        if source_ns == self._last_applied_source_ns or source_ns not in self._decided_captures:
+        if source_ns is None or source_ns == self._last_applied_source_ns:
             return
         self._last_applied_source_ns = source_ns
-        self._monitor.record_apply_latency((robot.stamp_ns - source_ns) / 1e9)
+        if source_ns in self._decided:
+            self._applied_latencies.append((robot.stamp_ns - source_ns) / 1e9)
 
     def _count(self, decision: Decision) -> None:
         counters = self._runtime.counters

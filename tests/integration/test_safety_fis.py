@@ -55,7 +55,7 @@ def cell(isolated_session):
     probe.subscribe(keys.override(CELL), SpeedOverride, "probe_override", overrides.append)
     probe.subscribe(keys.robot_state(CELL), RobotState, "probe_state", states.append)
     publisher = isolated_session.declare_publisher(keys.closest(CELL))
-    yield publisher, overrides, states
+    yield publisher, overrides, states, runtimes[1]
     for runtime in runtimes:
         runtime.close()
     for thread in threads:
@@ -84,7 +84,7 @@ class ClosestSource:
 
 
 def test_the_override_follows_the_separation_and_fails_safe(cell):
-    publisher, overrides, states = cell
+    publisher, overrides, states, _ = cell
     # No perception yet: the FIS still speaks, with k = 0 and the reason.
     first = wait_for(lambda: overrides[-1] if overrides else None, what="an override")
     assert first.k == 0.0 and first.mode == "fail_safe"
@@ -110,7 +110,7 @@ def test_the_override_follows_the_separation_and_fails_safe(cell):
 
 
 def test_a_predicted_reach_into_the_robots_path_stops_it(cell, isolated_session):
-    publisher, overrides, states = cell
+    publisher, overrides, states, _ = cell
     predictions = isolated_session.declare_publisher(keys.region_prediction(CELL))
     source = ClosestSource(publisher, 1.6)  # the worker stands well clear
     try:
@@ -133,3 +133,23 @@ def test_a_predicted_reach_into_the_robots_path_stops_it(cell, isolated_session)
                  what="the prediction expired")  # fmt: skip
     finally:
         source.stop()
+
+
+def test_the_measured_latency_counts_decisions_on_measurements_not_fail_safe_stops(cell):
+    publisher, _, states, fis_runtime = cell
+    wait_for(lambda: states and states[-1].override_source_stamp_ns is not None,
+             what="a fail-safe stop applied")  # fmt: skip
+    source = ClosestSource(publisher, 1.5)
+    try:
+        wait_for(lambda: fis_runtime.status().details["apply_latency_p99_s"] is not None,
+                 timeout_s=10.0, what="ten measured latencies")  # fmt: skip
+    finally:
+        source.stop()
+    measured = fis_runtime.status().details["apply_latency_p99_s"]
+    # In process, capture to applied is a control period or two, never negative.
+    assert 0.0 < measured < 0.15
+    # While perception is silent the stops (stamped when made) add no samples.
+    wait_for(lambda: fis_runtime.status().details["reason"].startswith("closest point"),
+             what="a stale stop")  # fmt: skip
+    wait_for(lambda: states[-1].applied_k == 0.0, what="the robot stopped")
+    assert fis_runtime.status().details["apply_latency_p99_s"] == measured
