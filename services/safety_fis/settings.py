@@ -7,6 +7,12 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from common.settings import ServiceSettings
+from services.safety_fis.monitor import MonitorConfig
+from services.safety_fis.separation import SeparationParameters
+
+# The defaults are the pure modules' own, so the service and the scenarios agree.
+TERMS = SeparationParameters()
+MONITOR = MonitorConfig()
 
 
 class SafetyFisSettings(ServiceSettings):
@@ -21,25 +27,30 @@ class SafetyFisSettings(ServiceSettings):
         description="fis: S scaled by the fuzzy risk factor alpha (Costanzo eq. 2); constant: "
         "the ISO/TS 15066 baseline with the constant human speed (eq. 1).",
     )
-    t_r: float = Field(0.15, ge=0, description="T_R, robot reaction time (s).")
+    t_r: float = Field(TERMS.t_r, ge=0, description="T_R, robot reaction time (s).")
     t_s: float = Field(
-        0.30, ge=0, description="T_S, robot stopping time (s); the robot's own, if longer."
+        TERMS.t_s, ge=0, description="T_S, robot stopping time (s); the robot's own, if longer."
     )
     b: float = Field(
-        0.075, ge=0, description="B, stopping distance (m); at least v_R T_S / 2 at run time."
+        TERMS.b, ge=0, description="B, stopping distance (m); at least v_R T_S / 2 at run time."
     )
-    c: float = Field(0.208, ge=0, description="C, intrusion distance (m).")
-    z_s: float = Field(0.10, ge=0, description="Z_S, human position uncertainty (m).")
-    z_r: float = Field(0.02, ge=0, description="Z_R, robot position uncertainty (m).")
-    nu: float = Field(2.0, gt=1, description="Full speed from nu * S on (warning distance).")
+    c: float = Field(TERMS.c, ge=0, description="C, intrusion distance (m).")
+    z_s: float = Field(TERMS.z_s, ge=0, description="Z_S, human position uncertainty (m).")
+    z_r: float = Field(TERMS.z_r, ge=0, description="Z_R, robot position uncertainty (m).")
+    nu: float = Field(TERMS.nu, gt=1, description="Full speed from nu * S on (warning distance).")
     closest_timeout_s: float = Field(
-        0.15, gt=0, description="No closest-point message this recent stops the robot (s)."
+        MONITOR.closest_timeout_s,
+        gt=0,
+        description="No closest-point message this recent stops the robot (s); one older "
+        "than T_R stops it too.",
     )
     robot_state_timeout_s: float = Field(
-        0.05, gt=0, description="A robot state older than this stops the robot (s)."
+        MONITOR.robot_state_timeout_s,
+        gt=0,
+        description="A robot state older than this stops the robot (s).",
     )
     lost_person_hold_s: float = Field(
-        1.0,
+        MONITOR.lost_person_hold_s,
         ge=0,
         description="A person lost from view within nu * S of the robot keeps it stopped this "
         "long (s).",
