@@ -80,11 +80,14 @@ class OverrideArbiter:
         entry.k = k
         entry.source_stamp_ns = source_stamp_ns
         valid_ns = measurement_valid_s * 1e9 if math.isfinite(measurement_valid_s) else 0.0
-        entry.measurement_expires_at = now_s + (source_stamp_ns + valid_ns - now_stamp_ns) / 1e9
+        # A capture stamped after the override, or after now, is not trusted to be newer.
+        capture_ns = min(source_stamp_ns, stamp_ns, now_stamp_ns)
+        entry.measurement_expires_at = now_s + (capture_ns + valid_ns - now_stamp_ns) / 1e9
         return Verdict(True, reason)
 
     def _fresh(self, now_s: float) -> list[_Source]:
-        return [s for s in self._sources.values() if not s.watchdog.expired(now_s)]
+        # A snapshot: the status thread reads while the control thread may add a source.
+        return [s for s in tuple(self._sources.values()) if not s.watchdog.expired(now_s)]
 
     def k_watchdog(self, now_s: float) -> float:
         return 1.0 if self._fresh(now_s) else 0.0
@@ -101,7 +104,7 @@ class OverrideArbiter:
 
     def age_s(self, now_s: float) -> float | None:
         """Age of the newest accepted override (from when it was made), None before any."""
-        newest = max((s.fed_at for s in self._sources.values()), default=-math.inf)
+        newest = max((s.fed_at for s in tuple(self._sources.values())), default=-math.inf)
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
     def source_stamp_ns(self, now_s: float) -> int | None:

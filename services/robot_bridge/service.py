@@ -7,7 +7,8 @@ counted), feeds the watchdog with the accepted ones, lets the governor turn
 min(k_override, k_watchdog) into the applied k, writes it to the controller's speed-override
 register, steps the controller and publishes the state with the link spheres. An override
 holds only while its measurement is younger than its T_R plus one control period. In
-lockstep an override stamped ahead of the control period waits for it, not rejected.
+lockstep an override stamped ahead of the control period (by at most a watchdog timeout)
+waits for that period instead of being rejected.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from services.robot_bridge.trajectory import default_sia5d_task
 log = logging.getLogger(__name__)
 SERVICE = "robot_bridge"
 MAX_STEPS_PER_TICK = 1250  # 10 s of control periods at 125 Hz: more is not a real tick
+JOIN_AFTER_STEPS = 125  # lockstep: a first tick over 1 s ahead is a run already going
 
 
 def robot_model(settings: RobotBridgeSettings) -> RobotModel:
@@ -113,8 +115,8 @@ class RobotBridge:
         except Exception:
             # Whatever failed, the register must not keep a speed the bridge no longer backs,
             # and the governor must rise again from that 0, not jump back to its old speed.
-            self._controller.write_speed_override(0.0)
             self._governor.reset()
+            self._controller.write_speed_override(0.0)
             raise
         self._last_state = state
         if publish:
@@ -268,7 +270,7 @@ class RobotBridge:
             if tick is None:
                 continue
             steps = (tick.sim_time_ns - self._now_ns) // dt_ns
-            if steps > MAX_STEPS_PER_TICK and not self._stepped:
+            if steps > JOIN_AFTER_STEPS and not self._stepped:
                 # A bridge (re)started into a running simulation joins it where it is.
                 log.info("lockstep: joining the simulation at t = %.3f s", tick.sim_time_ns / 1e9)
                 self._now_ns = tick.sim_time_ns - dt_ns
@@ -300,3 +302,8 @@ class RobotBridge:
             self._now_ns = now_ns
             self._runtime.counters.add("step_errors")
             self._throttled.warning("step", "error in a lockstep control period", exc_info=True)
+            if publish:  # the simulator awaits a state of this tick: the last one, restamped
+                stopped = {"seq": self._state_pub.next_seq(), "stamp_ns": now_ns,
+                           "source_stamp_ns": now_ns, "applied_k": 0.0}  # fmt: skip
+                self._last_state = self._last_state.model_copy(update=stopped)
+                self._state_pub.put(self._last_state)

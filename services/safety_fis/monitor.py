@@ -29,8 +29,10 @@ Without a prediction the override is exactly the one above.
 B, the robot's stopping distance, is never taken smaller than the robot's own braking
 distance at its current approach speed (v_R T_S / 2 at constant deceleration), and T_S is the
 robot's reported stopping time when it is longer than the configured one. With
-`measured_latency`, T_R is the p99 of the measured capture-to-apply latencies when that is
-larger than the configured T_R (never smaller).
+`measured_latency`, T_R is the p99 of the measured reaction times when that is larger than
+the configured T_R (never smaller): capture to the moment the robot stops acting on the
+measurement, which is the capture-to-apply latency of the next one plus the time between
+the two, the whole time S must cover.
 """
 
 from __future__ import annotations
@@ -148,27 +150,33 @@ class SafetyMonitor:
     def __init__(self, config: MonitorConfig | None = None, fis: RiskFactorFis | None = None):
         self.config = config or MonitorConfig()
         self._fis = fis or RiskFactorFis()
-        self._latencies: deque[float] = deque(maxlen=self.config.latency_window)
+        self._reaction_times: deque[float] = deque(maxlen=self.config.latency_window)
         self._near: tuple[float, float] | None = None  # (capture, d): last seen within nu*S
         self._lost_since: float | None = None  # first capture that could not be that person
         self._last_lost_capture = -math.inf
 
     # -- latency -------------------------------------------------------------------------------
 
-    def record_apply_latency(self, latency_s: float) -> None:
-        """A measured capture-to-apply latency (from the robot state's applied override)."""
-        if math.isfinite(latency_s) and latency_s >= 0:
-            self._latencies.append(latency_s)
+    def record_reaction_time(self, age_s: float) -> None:
+        """A measured reaction time: how old a measurement was when the robot stopped acting
+        on it (capture to the application of the next one: the latency plus the time until
+        the next measurement took over), from the robot states."""
+        if math.isfinite(age_s) and age_s >= 0:
+            self._reaction_times.append(age_s)
 
     @property
-    def latency_p99_s(self) -> float | None:
-        if len(self._latencies) < 10:
+    def reaction_samples(self) -> int:
+        return len(self._reaction_times)
+
+    @property
+    def reaction_p99_s(self) -> float | None:
+        if len(self._reaction_times) < 10:
             return None
-        return float(np.percentile(self._latencies, 99))
+        return float(np.percentile(self._reaction_times, 99))
 
     def reaction_time_s(self) -> float:
         configured = self.config.separation.t_r
-        measured = self.latency_p99_s
+        measured = self.reaction_p99_s
         if self.config.measured_latency and measured is not None:
             return max(configured, measured)
         return configured

@@ -4,8 +4,8 @@ Consumes `perception/closest`, `robot/state`, `prediction/region` when a predict
 `sim/clock` in lockstep (newest values); produces `safety/override` on every closest-point
 message and, in realtime, at least every heartbeat (in lockstep, on every clock tick too).
 The decision itself is `SafetyMonitor` (pure); this module only wires it to the bus, keeps
-the measured capture-to-apply latencies (from the robot state's applied override) and
-reports them in the status.
+the measured reaction times (from the override in force in the robot states: how old its
+measurement was when the next took over) and reports them in the status.
 """
 
 from __future__ import annotations
@@ -57,6 +57,7 @@ def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
         robot_state_timeout_s=settings.robot_state_timeout_s,
         measured_latency=settings.measured_latency,
         lost_person_hold_s=settings.lost_person_hold_s,
+        max_clock_skew_s=settings.max_clock_skew_s,
     )  # fmt: skip
 
 
@@ -95,13 +96,14 @@ class SafetyFis:
         self._override_pub = runtime.publisher(keys.override(settings.cell), "override",
                                                express=True)  # fmt: skip
         self._last: Decision | None = None
-        # Capture-to-apply latency: the bridge's first state that applies an override decided
-        # on a measurement (a fail-safe stop is stamped when made: not latency). Noted in the
-        # robot state's callback, so no state is missed; handed to the monitor by the loop.
+        # Reaction times: how old a measurement the FIS decided on was when the bridge's
+        # states stopped showing it in force (a fail-safe stop, stamped when made, is not
+        # one). Noted in the robot state's callback, so no realtime state is missed (lockstep
+        # sends one per tick); handed to the monitor by the work loop.
         self._decided: set[int] = set()  # capture stamps decided on (set: safe to read there)
         self._decided_order: deque[int] = deque()
-        self._last_applied_source_ns = -1
-        self._applied_latencies: deque[float] = deque(maxlen=1024)
+        self._in_force_source_ns = -1
+        self._reaction_times: deque[float] = deque(maxlen=1024)
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
@@ -137,8 +139,8 @@ class SafetyFis:
 
     def decide_and_publish(self) -> Decision:
         closest, robot = self._closest.peek(), self._robot.peek()
-        while self._applied_latencies:
-            self._monitor.record_apply_latency(self._applied_latencies.popleft())
+        while self._reaction_times:
+            self._monitor.record_reaction_time(self._reaction_times.popleft())
         now_ns = self._now_ns(closest, robot)
         prediction = self._prediction.peek()
         decision = self._monitor.decide(
@@ -190,13 +192,14 @@ class SafetyFis:
         return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
 
     def _note_applied(self, robot: RobotState) -> None:
-        """In zenoh's thread: note the latency of a newly applied decision (no blocking)."""
+        """In zenoh's thread: when the measurement in force changes, note how old the one it
+        replaces had grown (no blocking)."""
         source_ns = robot.override_source_stamp_ns
-        if source_ns is None or source_ns == self._last_applied_source_ns:
+        if source_ns is None or source_ns == self._in_force_source_ns:
             return
-        self._last_applied_source_ns = source_ns
-        if source_ns in self._decided:
-            self._applied_latencies.append((robot.stamp_ns - source_ns) / 1e9)
+        replaced, self._in_force_source_ns = self._in_force_source_ns, source_ns
+        if replaced in self._decided:
+            self._reaction_times.append((robot.stamp_ns - replaced) / 1e9)
 
     def _count(self, decision: Decision) -> None:
         counters = self._runtime.counters
@@ -234,7 +237,8 @@ class SafetyFis:
             "reason": None if last is None else last.reason,
             "input_age_s": None if last is None else last.input_age_s,
             "t_r_s": self._monitor.reaction_time_s(),
-            "apply_latency_p99_s": self._monitor.latency_p99_s,
+            "reaction_time_p99_s": self._monitor.reaction_p99_s,
+            "reaction_time_samples": self._monitor.reaction_samples,
             "fis_mode": self._settings.fis_mode,
         }
 

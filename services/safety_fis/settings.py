@@ -27,7 +27,7 @@ class SafetyFisSettings(ServiceSettings):
         description="fis: S scaled by the fuzzy risk factor alpha (Costanzo eq. 2); constant: "
         "the ISO/TS 15066 baseline with the constant human speed (eq. 1).",
     )
-    t_r: float = Field(TERMS.t_r, ge=0, description="T_R, robot reaction time (s).")
+    t_r: float = Field(TERMS.t_r, gt=0, description="T_R, robot reaction time (s).")
     t_s: float = Field(
         TERMS.t_s, ge=0, description="T_S, robot stopping time (s); the robot's own, if longer."
     )
@@ -57,8 +57,16 @@ class SafetyFisSettings(ServiceSettings):
     )
     measured_latency: bool = Field(
         False,
-        description="Use the measured p99 capture-to-apply latency as T_R when it is larger "
-        "than --t-r (never smaller).",
+        description="Use the measured p99 reaction time as T_R when it is larger than --t-r "
+        "(never smaller): capture to when the robot stops acting on the measurement, i.e. the "
+        "next one's capture-to-apply latency plus the time between the two.",
+    )
+    max_clock_skew_s: float = Field(
+        MONITOR.max_clock_skew_s,
+        ge=0,
+        le=0.1,
+        description="An input stamped further ahead of this host's clock stops the robot (s): "
+        "hosts must be synchronised (NTP/PTP) to within it.",
     )
     heartbeat_s: float = Field(
         0.02,

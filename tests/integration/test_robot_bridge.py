@@ -20,13 +20,14 @@ CELL = "it1"
 
 
 def override(
-    seq: int, k: float, stamp_ns: int | None = None, capture_ns: int | None = None
-) -> SpeedOverride:
+    seq: int, k: float, stamp_ns: int | None = None, capture_ns: int | None = None,
+    t_r: float = 0.1,
+) -> SpeedOverride:  # fmt: skip
     stamp = time.time_ns() if stamp_ns is None else stamp_ns
     capture = stamp if capture_ns is None else capture_ns
     return SpeedOverride(
         cell=CELL, seq=seq, stamp_ns=stamp, source_stamp_ns=capture, k=k, separation_m=1.0,
-        warning_m=2.0, distance_m=3.0, alpha=1.0, v_h=1.6, v_r=0.5, t_r=0.1, t_s=0.3, b=0.07,
+        warning_m=2.0, distance_m=3.0, alpha=1.0, v_h=1.6, v_r=0.5, t_r=t_r, t_s=0.3, b=0.07,
         c=0.2, z_s=0.1, z_r=0.02, mode="constant",
     )  # fmt: skip
 
@@ -48,10 +49,11 @@ def bridge(isolated_session):
 class OverrideSource:
     """Publishes overrides at 50 Hz from a thread until stopped, like a safety FIS would."""
 
-    def __init__(self, session, k: float, capture_ns: int | None = None) -> None:
+    def __init__(self, session, k: float, capture_ns: int | None = None, t_r: float = 0.1) -> None:
         self._publisher = session.declare_publisher(keys.override(CELL))
         self.k = k
         self.capture_ns = capture_ns  # None: each override on a new measurement
+        self.t_r = t_r
         self.seq = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -60,7 +62,8 @@ class OverrideSource:
     def _run(self) -> None:
         while not self._stop.wait(0.02):
             self.seq += 1
-            self._publisher.put(encode(override(self.seq, self.k, capture_ns=self.capture_ns)))
+            message = override(self.seq, self.k, capture_ns=self.capture_ns, t_r=self.t_r)
+            self._publisher.put(encode(message))
 
     def stop(self) -> None:
         self._stop.set()
@@ -106,10 +109,10 @@ def test_rejects_stale_and_out_of_order_overrides(bridge):
 def test_overrides_on_a_measurement_older_than_t_r_stop_the_robot(bridge):
     session, states, runtime = bridge
     # A FIS that keeps re-deciding on one measurement: fresh overrides, one old capture.
-    source = OverrideSource(session, k=1.0, capture_ns=time.time_ns())
+    source = OverrideSource(session, k=1.0, capture_ns=time.time_ns(), t_r=0.5)
     try:
         wait_for(lambda: states and states[-1].k_override == 1.0, what="moving on it")
-        # T_R (0.1 s) plus one control period after the capture, the override no longer holds.
+        # T_R (0.5 s) plus one control period after the capture, the override no longer holds.
         wait_for(lambda: states[-1].applied_k == 0.0 and states[-1].k_override == 0.0,
                  timeout_s=2.0, what="stopped on the expired measurement")  # fmt: skip
         assert states[-1].k_watchdog == 1.0, "the source is alive; its measurement is too old"

@@ -135,21 +135,29 @@ def test_a_predicted_reach_into_the_robots_path_stops_it(cell, isolated_session)
         source.stop()
 
 
-def test_the_measured_latency_counts_decisions_on_measurements_not_fail_safe_stops(cell):
+def test_the_reaction_time_counts_decisions_on_measurements_not_fail_safe_stops(cell):
     publisher, _, states, fis_runtime = cell
+
+    def details():
+        return fis_runtime.status().details
+
     wait_for(lambda: states and states[-1].override_source_stamp_ns is not None,
              what="a fail-safe stop applied")  # fmt: skip
     source = ClosestSource(publisher, 1.5)
     try:
-        wait_for(lambda: fis_runtime.status().details["apply_latency_p99_s"] is not None,
-                 timeout_s=10.0, what="ten measured latencies")  # fmt: skip
+        wait_for(lambda: details()["reaction_time_p99_s"] is not None, timeout_s=10.0,
+                 what="ten measured reaction times")  # fmt: skip
     finally:
         source.stop()
-    measured = fis_runtime.status().details["apply_latency_p99_s"]
-    # In process, capture to applied is a control period or two, never negative.
-    assert 0.0 < measured < 0.15
-    # While perception is silent the stops (stamped when made) add no samples.
-    wait_for(lambda: fis_runtime.status().details["reason"].startswith("closest point"),
-             what="a stale stop")  # fmt: skip
+    # A measurement is in force until the next one (1/30 s later) is applied: the reaction
+    # time is that interval plus the loop's latency, under T_R in process.
+    assert 1 / 30 - 0.005 < details()["reaction_time_p99_s"] < 0.15
+    # Perception goes silent: the last measurement gives way to a stop (one more sample);
+    # the stops themselves, stamped when made, add none.
+    wait_for(lambda: details()["reason"].startswith("closest point"), what="a stale stop")
     wait_for(lambda: states[-1].applied_k == 0.0, what="the robot stopped")
-    assert fis_runtime.status().details["apply_latency_p99_s"] == measured
+    samples = details()["reaction_time_samples"]
+    decided = fis_runtime.counters.get("decisions.fail_safe")
+    wait_for(lambda: fis_runtime.counters.get("decisions.fail_safe") > decided + 20,
+             what="twenty more stops")  # fmt: skip
+    assert details()["reaction_time_samples"] == samples

@@ -103,3 +103,12 @@ def test_the_source_stamp_is_that_of_the_override_in_force():
     _offer(arbiter, "fis-a", 1, t0, 0.3, t0 - 40 * MS, t0, 1.0)
     _offer(arbiter, "fis-b", 1, t0 + MS, 0.9, t0 - 10 * MS, t0 + MS, 1.001)
     assert arbiter.source_stamp_ns(1.002) == t0 - 40 * MS  # fis-a's k = 0.3 is in force
+
+
+def test_a_capture_stamped_after_its_override_does_not_lengthen_the_hold():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    # Valid 50 ms from the capture, which claims to be 500 ms newer than the override.
+    assert _offer(arbiter, "fis", 1, t0, 1.0, t0 + 500 * MS, t0, 1.0, valid_s=0.05).accepted
+    assert arbiter.k_override(1.049) == 1.0
+    assert arbiter.k_override(1.051) == 0.0, "counted from the override's own stamp"

@@ -167,15 +167,15 @@ def test_measured_latency_raises_the_reaction_time_never_lowers_it():
     monitor = SafetyMonitor(MonitorConfig(separation=params, measured_latency=True))
     assert monitor.reaction_time_s() == 0.1
     for latency in np.linspace(0.02, 0.05, 50):
-        monitor.record_apply_latency(latency)
+        monitor.record_reaction_time(latency)
     assert monitor.reaction_time_s() == 0.1, "a faster measured loop never shrinks T_R"
     for latency in np.full(50, 0.2):
-        monitor.record_apply_latency(latency)
+        monitor.record_reaction_time(latency)
     assert monitor.reaction_time_s() == pytest.approx(0.2)
     decision = monitor.decide(_closest(distance=1.0, v_h=(-1.0, 0, 0)), ROBOT, 10.0)
     assert decision.terms.t_r == pytest.approx(0.2)
     unmeasured = SafetyMonitor(MonitorConfig(separation=params))
-    unmeasured.record_apply_latency(0.5)
+    unmeasured.record_reaction_time(0.5)
     assert unmeasured.reaction_time_s() == 0.1
 
 

@@ -8,8 +8,10 @@ perception pipeline with its person detector, the safety monitor and the robot b
 gate, watchdog and governor. `--modes fis,constant,ideal` adds the ideal bound: the true
 distance in place of perception and S at its floor B + C + Z_S + Z_R, the least stop time a
 monitor of this family that never overestimates the distance reaches in these scenarios.
-Prints the aggregates and writes summary.json, report.md and the plots (figs. 15, 17, 18) to
---out. Exit code 1 if any run broke the separation invariant or had a contact.
+Prints the aggregates and writes summary.json, report.md and the plots to --out: figs. 15
+and 17 from a FIS run, fig. 18 when a seed ran in both the FIS and the constant mode; the
+last line names what was written. Exit code 1 if any run broke the separation invariant or
+had a contact.
 
 Each run's metrics go to --out/runs.jsonl as it ends, stamped with a digest of the code and
 the scenario settings: a long run that is stopped keeps what it did, and the same command
