@@ -1,5 +1,7 @@
 """The closed-loop scenario runner: deterministic for a seed, and its robot-side logic."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,14 @@ from tools.scenarios.closed_loop import (
     ideal_decision,
     run_scenario,
 )
-from tools.scenarios.report import Journal, code_digest, run_many, summarise, write_report
+from tools.scenarios.report import (
+    Journal,
+    code_digest,
+    reproduce,
+    run_many,
+    summarise,
+    write_report,
+)
 
 SHORT = ScenarioConfig(duration_s=2.5)
 
@@ -118,6 +127,24 @@ def test_a_journal_keeps_finished_runs_and_a_later_run_takes_them_up(tmp_path):
     other = ScenarioConfig(duration_s=0.4)  # other settings: nothing is taken up
     assert run_many([4], ("fis",), other, journal=Journal(journal.path, other))[0].series.t
     assert Journal(journal.path, config, fresh=True).done() == {}
+
+
+def test_journaled_runs_of_other_code_are_run_again_and_compared(tmp_path):
+    config = ScenarioConfig(duration_s=0.5)
+    journal = Journal(tmp_path / "runs.jsonl", config)
+    run_many([4, 5], ("fis",), config, journal=journal)
+    lines = journal.path.read_text().splitlines()
+    # Another code digest on both; a metric of seed 5 not what this code computes.
+    entries = [json.loads(line) for line in lines]
+    for entry in entries:
+        entry["code"] = "0123456789abcdef"
+    entries[1]["result"]["stop_time_s"] += 0.1
+    journal.path.write_text("".join(json.dumps(e) + "\n" for e in entries))
+    assert journal.done() == {}, "other code: not taken up"
+    runs = {r.seed: r for r in reproduce(journal, 5)}
+    assert set(runs) == {4, 5} and runs[4].journal_code == "0123456789abcdef"
+    assert runs[4].differences == {}
+    assert set(runs[5].differences) == {"stop_time_s"}
 
 
 def test_the_code_digest_covers_what_a_scenario_runs_and_not_the_predictor(tmp_path):

@@ -16,6 +16,10 @@ had a contact.
 Each run's metrics go to --out/runs.jsonl as it ends, stamped with a digest of the code and
 the scenario settings: a long run that is stopped keeps what it did, and the same command
 again (same code, same settings) takes those runs up and does only the rest.
+`--reproduce N` runs N of a journal's runs again with this code, whatever code made them,
+and compares every metric: whether later changes alter what a scenario computes.
+
+    python -m tools.scenarios --out docs/reports/closed_loop/both_1000 --reproduce 24
 """
 
 from __future__ import annotations
@@ -28,7 +32,14 @@ from pathlib import Path
 
 from tools.progress import print_progress
 from tools.scenarios.closed_loop import ScenarioConfig
-from tools.scenarios.report import Journal, run_many, summarise, write_report
+from tools.scenarios.report import (
+    Journal,
+    Reproduction,
+    reproduce,
+    run_many,
+    summarise,
+    write_report,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -51,6 +62,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="run every scenario again: forget the journal of --out "
                         "(runs.jsonl), whose runs are otherwise taken up when the code and "
                         "settings are the same")  # fmt: skip
+    parser.add_argument("--reproduce", type=int, metavar="N",
+                        help="run N of the journal's runs again (whatever code made them: the "
+                        "extremes first, then a random sample) and compare every metric; exit 1 "
+                        "if any differs. Runs nothing else and writes nothing")  # fmt: skip
     return parser
 
 
@@ -61,6 +76,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("need --seeds >= 1 and --modes from fis,constant,ideal", file=sys.stderr)
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
+    if args.reproduce is not None:
+        return _reproduce(Journal(args.out / "runs.jsonl", config), args.reproduce, args.jobs)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     journal = Journal(args.out / "runs.jsonl", config, fresh=args.fresh)
     results = run_many(
@@ -77,6 +94,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("written: " + ", ".join(str(path) for path in written))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0
+
+
+def _reproduce(journal: Journal, count: int, jobs: int) -> int:
+    if count < 1 or not journal.entries():
+        print(f"need --reproduce >= 1 and runs with these settings in {journal.path}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    runs = reproduce(journal, count, jobs, lambda d, t: print_progress(d, t, "again"))
+    for run in runs:
+        print(_reproduction_line(run))
+    same = sum(not run.differences for run in runs)
+    print(f"{same} of {len(runs)} runs of {journal.path} reproduced exactly by this code")
+    return 0 if same == len(runs) else 1
+
+
+def _reproduction_line(run: Reproduction) -> str:
+    verdict = (
+        "identical"
+        if not run.differences
+        else "DIFFERS: "
+        + ", ".join(f"{k} {old} -> {new}" for k, (old, new) in run.differences.items())
+    )
+    return f"seed {run.seed:>5} {run.mode:<8} (journal code {run.journal_code}) {verdict}"
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import math
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import ExitStack
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
 
@@ -86,12 +86,18 @@ class Journal:
 
     def __init__(self, path: Path, config: ScenarioConfig, fresh: bool = False) -> None:
         self.path = path
+        self.config = config
         self._stamp = {"code": code_digest(), "config": asdict(config)}
         if fresh and path.exists():
             path.unlink()
 
     def done(self) -> dict[tuple[int, str], ScenarioResult]:
         """The runs already journaled by this code with these settings (without series)."""
+        code = self._stamp["code"]
+        return {key: result for key, (digest, result) in self.entries().items() if digest == code}
+
+    def entries(self) -> dict[tuple[int, str], tuple[str, ScenarioResult]]:
+        """Every run journaled with these settings, by any code: (its code digest, result)."""
         if not self.path.exists():
             return {}
         runs = {}
@@ -100,9 +106,9 @@ class Journal:
                 entry = json.loads(line)
             except json.JSONDecodeError:  # a line cut short when the last run was stopped
                 continue
-            if {k: entry.get(k) for k in self._stamp} == self._stamp:
+            if entry.get("config") == self._stamp["config"] and "result" in entry:
                 result = ScenarioResult(**entry["result"], series=Series())
-                runs[(result.seed, result.mode)] = result
+                runs[(result.seed, result.mode)] = (entry.get("code"), result)
         return runs
 
     def add(self, result: ScenarioResult) -> None:
@@ -168,6 +174,62 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
         if mode in modes and "constant" in modes:
             summary[f"{mode}_vs_constant"] = _versus_constant(modes, mode)
     return summary
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """A journaled run run again by this code: which metrics differ (none: reproduced)."""
+
+    seed: int
+    mode: str
+    journal_code: str
+    differences: dict[str, tuple[float, float]]
+
+
+def reproduce(
+    journal: Journal, count: int, jobs: int = 1, progress: Callable[[int, int], None] | None = None
+) -> list[Reproduction]:
+    """Run `count` of the journal's runs again and compare every metric exactly: the runs the
+    report's extremes come from (least margin and true distance per mode), then a seeded
+    random sample. Lockstep runs are deterministic, so the same code gives the same numbers;
+    this shows whether code changed since the journal changes what a scenario computes."""
+    entries = journal.entries()
+    chosen = _extremes(entries)
+    rest = sorted(set(entries) - set(chosen))
+    rng = np.random.default_rng(0)
+    chosen += [rest[i] for i in rng.permutation(len(rest))]
+    chosen = chosen[:count]
+    config = journal.config
+    reproductions = []
+    with ExitStack() as stack:
+        mapper = map
+        if jobs > 1 and len(chosen) > 1:
+            mapper = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
+        work = [(seed, mode, config) for seed, mode in chosen]
+        for i, result in enumerate(mapper(_run, work)):
+            code, old = entries[(result.seed, result.mode)]
+            differences = _differences(old, result)
+            reproductions.append(Reproduction(result.seed, result.mode, code, differences))
+            if progress is not None:
+                progress(i + 1, len(work))
+    return reproductions
+
+
+def _extremes(entries: dict) -> list[tuple[int, str]]:
+    keys = []
+    for mode in sorted({m for _, m in entries}):
+        runs = [r for (_, m), (_, r) in entries.items() if m == mode]
+        for metric in ("min_margin_m", "min_true_distance_moving_m"):
+            worst = min(runs, key=lambda r: getattr(r, metric))
+            if (worst.seed, mode) not in keys:
+                keys.append((worst.seed, mode))
+    return keys
+
+
+def _differences(old: ScenarioResult, new: ScenarioResult) -> dict[str, tuple[float, float]]:
+    before = {k: v for k, v in asdict(old).items() if k != "series"}
+    after = {k: v for k, v in asdict(new).items() if k != "series"}
+    return {k: (before[k], after[k]) for k in before if before[k] != after[k]}
 
 
 def _versus_constant(modes: dict, mode: str) -> dict:
