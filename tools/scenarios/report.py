@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import ExitStack
 from dataclasses import asdict, dataclass
@@ -39,6 +39,20 @@ GOAL_CYCLE_RATIO = 1.25
 
 def _run(args: tuple[int, Mode, ScenarioConfig]) -> ScenarioResult:
     return run_scenario(*args)
+
+
+def _run_all(work: list[tuple[int, Mode, ScenarioConfig]], jobs: int) -> Iterator[ScenarioResult]:
+    """The scenarios of `work` in order, in `jobs` processes when there is more than one."""
+    with ExitStack() as stack:
+        mapper = map
+        if jobs > 1 and len(work) > 1:
+            mapper = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
+        yield from mapper(_run, work)
+
+
+def _metrics(result: ScenarioResult) -> dict:
+    """A run's metrics, as journaled and summarised: everything but its series."""
+    return {k: v for k, v in asdict(result).items() if k != "series"}
 
 
 # What a scenario runs: the simulator, perception (with the detector's weights), the safety
@@ -112,7 +126,7 @@ class Journal:
         return runs
 
     def add(self, result: ScenarioResult) -> None:
-        metrics = {k: v for k, v in asdict(result).items() if k != "series"}
+        metrics = _metrics(result)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self.path.open("a") as file:
             file.write(json.dumps({**self._stamp, "result": metrics}) + "\n")
@@ -134,17 +148,13 @@ def run_many(
     done = len(work) - len(todo)
     if progress is not None and done:
         progress(done, len(work))
-    with ExitStack() as stack:
-        mapper = map
-        if jobs > 1 and len(todo) > 1:
-            mapper = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
-        for result in mapper(_run, todo):
-            results[(result.seed, result.mode)] = result
-            if journal is not None:
-                journal.add(result)
-            done += 1
-            if progress is not None:
-                progress(done, len(work))
+    for result in _run_all(todo, jobs):
+        results[(result.seed, result.mode)] = result
+        if journal is not None:
+            journal.add(result)
+        done += 1
+        if progress is not None:
+            progress(done, len(work))
     return [results[(seed, mode)] for seed, mode, _ in work]
 
 
@@ -198,20 +208,14 @@ def reproduce(
     rest = sorted(set(entries) - set(chosen))
     rng = np.random.default_rng(0)
     chosen += [rest[i] for i in rng.permutation(len(rest))]
-    chosen = chosen[:count]
-    config = journal.config
+    work = [(seed, mode, journal.config) for seed, mode in chosen[:count]]
     reproductions = []
-    with ExitStack() as stack:
-        mapper = map
-        if jobs > 1 and len(chosen) > 1:
-            mapper = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
-        work = [(seed, mode, config) for seed, mode in chosen]
-        for i, result in enumerate(mapper(_run, work)):
-            code, old = entries[(result.seed, result.mode)]
-            differences = _differences(old, result)
-            reproductions.append(Reproduction(result.seed, result.mode, code, differences))
-            if progress is not None:
-                progress(i + 1, len(work))
+    for result in _run_all(work, jobs):
+        code, old = entries[(result.seed, result.mode)]
+        differences = _differences(old, result)
+        reproductions.append(Reproduction(result.seed, result.mode, code, differences))
+        if progress is not None:
+            progress(len(reproductions), len(work))
     return reproductions
 
 
@@ -227,8 +231,7 @@ def _extremes(entries: dict) -> list[tuple[int, str]]:
 
 
 def _differences(old: ScenarioResult, new: ScenarioResult) -> dict[str, tuple[float, float]]:
-    before = {k: v for k, v in asdict(old).items() if k != "series"}
-    after = {k: v for k, v in asdict(new).items() if k != "series"}
+    before, after = _metrics(old), _metrics(new)
     return {k: (before[k], after[k]) for k in before if before[k] != after[k]}
 
 
@@ -253,7 +256,7 @@ def write_report(
 
     Figs. 15 and 17 need a FIS run, fig. 18 a FIS and a constant run of one seed."""
     out.mkdir(parents=True, exist_ok=True)
-    runs = [{k: v for k, v in asdict(r).items() if k != "series"} for r in results]
+    runs = [_metrics(r) for r in results]
     (out / "summary.json").write_text(
         json.dumps({**summary, "runs": runs}, indent=2, default=_json_number) + "\n"
     )
