@@ -107,13 +107,18 @@ class OverrideArbiter:
         newest = max((s.fed_at for s in tuple(self._sources.values())), default=-math.inf)
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
-    def source_stamp_ns(self, now_s: float) -> int | None:
-        """Capture stamp behind the override in force: the source with the least k (of
-        those, the one fed last)."""
-        fresh = self._fresh(now_s)
+    def source_in_force(self, now_s: float) -> str | None:
+        """The source whose override is in force: the fresh one with the least k (of those,
+        the one fed last); None when none is fresh."""
+        fresh = [(n, s) for n, s in tuple(self._sources.items()) if not s.watchdog.expired(now_s)]
         if not fresh:
             return None
-        return min(fresh, key=lambda s: (s.k_at(now_s), -s.fed_at)).source_stamp_ns
+        return min(fresh, key=lambda item: (item[1].k_at(now_s), -item[1].fed_at))[0]
+
+    def source_stamp_ns(self, now_s: float) -> int | None:
+        """Capture stamp behind the override in force."""
+        source = self.source_in_force(now_s)
+        return None if source is None else self._sources[source].source_stamp_ns
 
     @property
     def sources(self) -> tuple[str, ...]:

@@ -63,7 +63,7 @@ class RobotBridge:
         )
         self._governor = SpeedGovernor(settings.stop_time_s, settings.rise_rate_per_s)
         self._k_override = 0.0
-        self._override: SpeedOverride | None = None
+        self._accepted: dict[str, SpeedOverride] = {}  # the last accepted, per source
         self._rejected = 0
         self._pending: list[SpeedOverride] = []
         self._newest_override_stamp = -1
@@ -163,7 +163,7 @@ class RobotBridge:
                     override.source, verdict.reason, lowered,
                 )  # fmt: skip
                 continue
-            self._override = override
+            self._accepted[override.source] = override
 
     def _record_latency(self, state: RobotState) -> None:
         """Capture to applied, once per capture: repeats of a decision on the same
@@ -172,7 +172,8 @@ class RobotBridge:
         if source_ns is None or source_ns == self._last_applied_source_ns:
             return
         self._last_applied_source_ns = source_ns
-        if self._override is not None and self._override.mode != "fail_safe":
+        in_force = self._override_in_force()
+        if in_force is not None and in_force.mode != "fail_safe":
             self._latencies_ms.append((state.stamp_ns - source_ns) / 1e6)
             del self._latencies_ms[:-2048]
 
@@ -213,14 +214,19 @@ class RobotBridge:
                 log.info("robot stopped: %s", self._stop_cause())
         self._was_moving = moving
 
+    def _override_in_force(self) -> SpeedOverride | None:
+        return self._accepted.get(self._arbiter.source_in_force(self._now_s))
+
     def _stop_cause(self) -> str:
-        if self._override is None:
+        if not self._accepted:
             return "no override received yet (is the safety FIS running?)"
-        if self._arbiter.k_watchdog(self._now_s) == 0.0:
+        in_force = self._override_in_force()
+        if in_force is None:
             return f"watchdog: no valid override for {self._settings.watchdog_timeout_s} s"
         if self._arbiter.measurement_expired(self._now_s):
             return "the override in force rests on a measurement older than its T_R"
-        return f"override k = {self._k_override:.2f} ({self._override.reason or 'no reason'})"
+        reason = in_force.reason or "no reason"
+        return f"override k = {self._k_override:.2f} from {in_force.source} ({reason})"
 
     # -- status -------------------------------------------------------------------------------
 

@@ -21,14 +21,14 @@ CELL = "it1"
 
 def override(
     seq: int, k: float, stamp_ns: int | None = None, capture_ns: int | None = None,
-    t_r: float = 0.1,
+    t_r: float = 0.1, source: str = "safety_fis", mode: str = "constant", reason: str = "",
 ) -> SpeedOverride:  # fmt: skip
     stamp = time.time_ns() if stamp_ns is None else stamp_ns
     capture = stamp if capture_ns is None else capture_ns
     return SpeedOverride(
         cell=CELL, seq=seq, stamp_ns=stamp, source_stamp_ns=capture, k=k, separation_m=1.0,
         warning_m=2.0, distance_m=3.0, alpha=1.0, v_h=1.6, v_r=0.5, t_r=t_r, t_s=0.3, b=0.07,
-        c=0.2, z_s=0.1, z_r=0.02, mode="constant",
+        c=0.2, z_s=0.1, z_r=0.02, mode=mode, source=source, reason=reason,
     )  # fmt: skip
 
 
@@ -49,11 +49,14 @@ def bridge(isolated_session):
 class OverrideSource:
     """Publishes overrides at 50 Hz from a thread until stopped, like a safety FIS would."""
 
-    def __init__(self, session, k: float, capture_ns: int | None = None, t_r: float = 0.1) -> None:
+    def __init__(
+        self, session, k: float, capture_ns: int | None = None, t_r: float = 0.1, **fields
+    ) -> None:
         self._publisher = session.declare_publisher(keys.override(CELL))
         self.k = k
         self.capture_ns = capture_ns  # None: each override on a new measurement
         self.t_r = t_r
+        self.fields = fields  # source, mode, reason
         self.seq = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -62,7 +65,8 @@ class OverrideSource:
     def _run(self) -> None:
         while not self._stop.wait(0.02):
             self.seq += 1
-            message = override(self.seq, self.k, capture_ns=self.capture_ns, t_r=self.t_r)
+            message = override(self.seq, self.k, capture_ns=self.capture_ns, t_r=self.t_r,
+                               **self.fields)  # fmt: skip
             self._publisher.put(encode(message))
 
     def stop(self) -> None:
@@ -121,3 +125,22 @@ def test_overrides_on_a_measurement_older_than_t_r_stop_the_robot(bridge):
         assert any("older than its T_R" in note for note in status.notes)
     finally:
         source.stop()
+
+
+def test_with_two_sources_the_one_in_force_explains_the_stop_and_counts_no_latency(bridge):
+    session, states, runtime = bridge
+    # fis-a stops the robot fail-safe; fis-b, publishing as often, would let it go.
+    stopping = OverrideSource(session, k=0.0, source="fis-a", mode="fail_safe",
+                              reason="robot state 0.2 s old")  # fmt: skip
+    going = OverrideSource(session, k=1.0, source="fis-b", mode="fis", reason="clear")
+    try:
+        wait_for(lambda: stopping.seq > 20 and going.seq > 20, what="both sources publishing")
+        status = runtime.status()
+        assert any("from fis-a (robot state 0.2 s old)" in note for note in status.notes)
+        # A fail-safe stop is stamped when made: it is no capture-to-apply latency, whichever
+        # source the bridge heard last.
+        assert status.details["capture_to_apply_ms_p50"] is None
+        assert states[-1].applied_k == 0.0
+    finally:
+        stopping.stop()
+        going.stop()

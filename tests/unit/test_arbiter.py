@@ -103,6 +103,8 @@ def test_the_source_stamp_is_that_of_the_override_in_force():
     _offer(arbiter, "fis-a", 1, t0, 0.3, t0 - 40 * MS, t0, 1.0)
     _offer(arbiter, "fis-b", 1, t0 + MS, 0.9, t0 - 10 * MS, t0 + MS, 1.001)
     assert arbiter.source_stamp_ns(1.002) == t0 - 40 * MS  # fis-a's k = 0.3 is in force
+    assert arbiter.source_in_force(1.002) == "fis-a"
+    assert arbiter.source_in_force(1.2) is None  # both watchdogs expired
 
 
 def test_a_capture_stamped_after_its_override_does_not_lengthen_the_hold():
