@@ -166,6 +166,17 @@ class ClosestPoints(Message):
     tracked_velocity: Annotated[np.ndarray, ArraySpec("f8", (3,), "m/s")]
     tracked_covariance: Annotated[np.ndarray, ArraySpec("f8", (6, 6))]
     robot_point_velocity: Annotated[np.ndarray, ArraySpec("f8", (3,), "m/s")]
+    # The clusters the closest pair was taken over in this frame and every track merged into
+    # one of them: the safety FIS tells a hidden person from somebody else by these.
+    tracks_in_view: tuple[int, ...]
+
+    @model_validator(mode="after")
+    def _closest_is_in_view(self):
+        if self.present and self.cluster_id not in self.tracks_in_view:
+            raise ValueError("cluster_id must be one of tracks_in_view")
+        if not self.present and self.tracks_in_view:
+            raise ValueError("nobody present, yet tracks_in_view is not empty")
+        return self
 
 
 class RegionPrediction(Message):

@@ -15,9 +15,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   T_R (S covers the person's motion for T_R after the capture, no longer), a stale robot
   state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
   (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
-  a person lost from view within nu*S of the robot (nobody measured, or only something
-  further than they could have gone) for less than `lost_person_hold_s` of valid
-  measurements. The reason says which.
+  a person lost from view within nu*S of the robot for less than `lost_person_hold_s` of
+  valid measurements (see `SafetyMonitor._lost_person`). The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -100,6 +99,21 @@ class ClosestMeasurement:
     robot_point: FloatArray = field(default_factory=lambda: np.zeros(3))
     robot_velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
     temperature_c: float | None = None
+    # The tracked cluster the closest point is on, and every track in view in the same
+    # frame (the lost-person hold tells people apart by these).
+    cluster_id: int = -1
+    tracks_in_view: frozenset[int] = frozenset()
+
+
+@dataclass(frozen=True)
+class _NearSighting:
+    """The last measurement that slowed or stopped the robot: who, how near, and who else was
+    in view then (those are not the near person, whatever they do later)."""
+
+    capture_s: float
+    distance_m: float
+    cluster_id: int
+    others: frozenset[int]
 
 
 @dataclass(frozen=True)
@@ -151,7 +165,7 @@ class SafetyMonitor:
         self.config = config or MonitorConfig()
         self._fis = fis or RiskFactorFis()
         self._reaction_times: deque[float] = deque(maxlen=self.config.latency_window)
-        self._near: tuple[float, float] | None = None  # (capture, d): last seen within nu*S
+        self._near: _NearSighting | None = None
         self._lost_since: float | None = None  # first capture that could not be that person
         self._last_lost_capture = -math.inf
 
@@ -210,7 +224,7 @@ class SafetyMonitor:
             return Decision(1.0, self.config.mode, "no person in view", None, None, age)
         try:
             decision = self._separation_decision(closest, robot, age)
-            self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+            self._near = self._sighting(closest) if decision.k < 1.0 else None
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
             return _stop(f"invalid input: {error}", age)
@@ -223,20 +237,25 @@ class SafetyMonitor:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
 
+    @staticmethod
+    def _sighting(closest: ClosestMeasurement) -> _NearSighting:
+        others = closest.tracks_in_view - {closest.cluster_id}
+        return _NearSighting(closest.capture_s, closest.distance_m, closest.cluster_id, others)
+
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:
         """Why the robot is held for a person last seen within nu*S, or None.
 
-        The measurement cannot be that person when it has nobody, or its closest point is
-        further than they could have gone since (2.0 m/s, plus Z_S): another cluster far
-        away, while the near one is hidden. The hold ends after `lost_person_hold_s` of
-        such valid measurements, or when one could be the person again.
+        The near person is in view while their track is (closest or not, or merged into
+        another: the closest point covers them), or when the closest point could be them
+        found again: on a track that was not in view beside them, no
+        further than they could have gone since (2.0 m/s, plus Z_S). Otherwise they are lost:
+        nobody measured, or only somebody else (a track in view beside them, or one too far
+        away). The hold ends after `lost_person_hold_s` of such valid measurements.
         """
-        if self._near is None or (closest.present and not math.isfinite(closest.distance_m)):
+        near = self._near
+        if near is None or (closest.present and not math.isfinite(closest.distance_m)):
             return None  # an invalid distance is stopped (and not counted) as invalid input
-        seen_s, distance = self._near
-        params = self.config.separation
-        reach = distance + params.human_speed_near * max(closest.capture_s - seen_s, 0.0)
-        if closest.present and closest.distance_m <= reach + params.z_s:
+        if self._in_view(near, closest):
             self._lost_since = None
             return None
         # The hold counts measurements, not time: a gap in them starts it again.
@@ -247,8 +266,19 @@ class SafetyMonitor:
         if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
             self._near = self._lost_since = None
             return None
-        return (f"person lost from view {distance:.2f} m from the robot "
-                f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
+        return (f"person lost from view {near.distance_m:.2f} m from the robot "
+                f"{closest.capture_s - near.capture_s:.2f} s ago")  # fmt: skip
+
+    def _in_view(self, near: _NearSighting, closest: ClosestMeasurement) -> bool:
+        """Whether this measurement has the near person in view (see `_lost_person`)."""
+        if near.cluster_id >= 0 and near.cluster_id in closest.tracks_in_view:
+            return True
+        if not closest.present or closest.cluster_id in near.others:
+            return False
+        params = self.config.separation
+        elapsed = max(closest.capture_s - near.capture_s, 0.0)
+        reach = near.distance_m + params.human_speed_near * elapsed
+        return closest.distance_m <= reach + params.z_s
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

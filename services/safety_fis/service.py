@@ -68,7 +68,8 @@ def measurement(message: ClosestPoints) -> ClosestMeasurement:
         human_velocity=np.asarray(message.tracked_velocity),
         robot_point=np.asarray(message.robot_point),
         robot_velocity=np.asarray(message.robot_point_velocity),
-        temperature_c=message.human_temperature_c,
+        temperature_c=message.human_temperature_c, cluster_id=message.cluster_id,
+        tracks_in_view=frozenset(message.tracks_in_view),
     )  # fmt: skip
 
 

@@ -84,6 +84,11 @@ class Perception:
     closest_cluster_id: int
     closest_temperature_c: float | None
     tracked: TrackedPoint | None
+    # The clusters the closest pair was taken over (people, unverified, anything within the
+    # decoy guard) and every track that merged into one of them: whom the separation still
+    # covers. A cluster the detector has shown not to be a person beyond the guard is not
+    # among them: if that verdict is wrong, the person is lost, not seen.
+    tracks_in_view: tuple[int, ...] = ()
     stage_ms: dict[str, float] = field(default_factory=dict)
     foreground_points: int = 0
 
@@ -133,7 +138,10 @@ class PerceptionPipeline:
         clusters = self._clusters(points, time_s, watch)
         temps = self._temperatures(clusters, temperature_c)
         watch.lap("thermal")
-        pair, owner = self._closest(temps, spheres, sphere_link, self.config.decoy_guard_m)
+        pair, owner, watched = self._closest(temps, spheres, sphere_link,
+                                             self.config.decoy_guard_m)  # fmt: skip
+        merged = (track for track, host in self._ids.merged.items() if host in watched)
+        in_view = (*watched, *merged)
         watch.lap("closest")
         tracked, temperature = None, None
         if pair is not None:
@@ -145,7 +153,7 @@ class PerceptionPipeline:
         watch.lap("kalman")
         return Perception(
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
-            watch.ms, count,
+            in_view, watch.ms, count,
         )  # fmt: skip
 
     def _foreground_points(self, depth_mm: dict, watch: _Stopwatch) -> NDArray[np.float32]:
@@ -197,13 +205,15 @@ class PerceptionPipeline:
     @staticmethod
     def _closest(
         clusters, spheres, sphere_link, decoy_guard_m: float
-    ) -> tuple[ClosestPair | None, HumanCluster | None]:
-        """The closest pair over the people, and over anything within the decoy guard."""
-        best, owner = None, None
+    ) -> tuple[ClosestPair | None, HumanCluster | None, tuple[int, ...]]:
+        """The closest pair over the people, and over anything within the decoy guard; and the
+        ids of the clusters it was taken over."""
+        best, owner, watched = None, None, []
         for cluster in clusters:
             pair = closest_pair(cluster.points, spheres, sphere_link)
             if pair is None or (cluster.label == "not_person" and pair.distance_m > decoy_guard_m):
                 continue
+            watched.append(cluster.cluster_id)
             if best is None or pair.distance_m < best.distance_m:
                 best, owner = pair, cluster
-        return best, owner
+        return best, owner, tuple(watched)

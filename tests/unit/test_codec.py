@@ -141,6 +141,17 @@ def test_rejects_invalid_field_values():
     for broken in (inside_out, half_a_box):
         with pytest.raises(CodecError, match="region"):
             decode(m.RegionPrediction, _rewrite(encode(prediction), broken))
+    closest = next(s for s in SAMPLES if isinstance(s, m.ClosestPoints))
+
+    def closest_not_in_view(h):
+        h["v"]["tracks_in_view"] = [1]
+
+    def nobody_in_view(h):
+        h["v"]["present"] = False
+
+    for broken in (closest_not_in_view, nobody_in_view):
+        with pytest.raises(CodecError, match="tracks_in_view"):
+            decode(m.ClosestPoints, _rewrite(encode(closest), broken))
 
 
 def test_building_a_message_checks_arrays():

@@ -18,12 +18,13 @@ ROBOT = RobotStatus(stamp_s=10.0, stop_time_s=0.3)
 
 
 def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature=34.0,
-             capture_s=9.98):  # fmt: skip
+             capture_s=9.98, cluster=-1, in_view=()):  # fmt: skip
     # The human on the x axis at `distance` from the robot point at the origin.
     return ClosestMeasurement(
         capture_s=capture_s, present=True, distance_m=distance,
         human_point=np.array([distance, 0.0, 0.0]), human_velocity=np.array(v_h, float),
         robot_point=np.zeros(3), robot_velocity=np.array(v_r, float), temperature_c=temperature,
+        cluster_id=cluster, tracks_in_view=frozenset(in_view),
     )  # fmt: skip
 
 
@@ -96,6 +97,48 @@ def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hol
     # A closest point they could have reached is the person again: an ordinary decision.
     seen = monitor.decide(_closest(distance=0.9, capture_s=10.2), RobotStatus(10.2, 0.3), 10.21)
     assert seen.mode == "fis" and seen.k > 0.0
+
+
+def _hidden_beside_another(monitor):
+    """Cluster 1 slows the robot 0.45 m away with cluster 2 in view; then 1 is hidden."""
+    near = _closest(distance=0.45, capture_s=9.98, cluster=1, in_view=(1, 2))
+    assert monitor.decide(near, ROBOT, 10.0).k < 1.0
+
+
+def test_somebody_else_in_view_beside_the_hidden_person_does_not_end_the_hold():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    _hidden_beside_another(monitor)
+    # Cluster 2, 1.2 m away, is where the hidden person could be after 0.33 s, but it was
+    # in view beside them: it is somebody else, so the hold runs its whole second.
+    other = _lost_frames(
+        monitor, 10.0, 40, lambda t: _closest(distance=1.2, capture_s=t, cluster=2, in_view=(2,))
+    )
+    assert other[:31] == [0.0] * 31 and other[31:] == [1.0] * 9  # fmt: skip
+
+
+def test_the_hidden_person_seen_again_ends_the_hold_whether_closest_or_not():
+    monitor = SafetyMonitor()
+    _hidden_beside_another(monitor)
+    assert (
+        _lost_frames(monitor, 10.0, 3, lambda t: ClosestMeasurement(t, present=False)) == [0.0] * 3
+    )
+    # Cluster 1 back in view behind cluster 2: the closest point (on 2) covers them.
+    both = _closest(distance=1.0, capture_s=10.1, cluster=2, in_view=(1, 2))
+    decision = monitor.decide(both, RobotStatus(10.1, 0.3), 10.11)
+    assert decision.mode == "fis" and decision.k > 0.0
+
+
+def test_a_new_cluster_within_their_reach_may_be_the_hidden_person_found_again():
+    monitor = SafetyMonitor()
+    _hidden_beside_another(monitor)
+    # Cluster 7 was not in view beside them: perception may have found them under a new id.
+    found = _closest(distance=0.6, capture_s=10.05, cluster=7, in_view=(2, 7))
+    assert monitor.decide(found, RobotStatus(10.05, 0.3), 10.06).mode == "fis"
+    # Beyond their reach a new cluster is not them either.
+    monitor = SafetyMonitor()
+    _hidden_beside_another(monitor)
+    far = _closest(distance=2.0, capture_s=10.05, cluster=7, in_view=(2, 7))
+    assert monitor.decide(far, RobotStatus(10.05, 0.3), 10.06).mode == "fail_safe"
 
 
 def test_a_gap_in_the_measurements_starts_the_hold_again():

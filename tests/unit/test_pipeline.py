@@ -60,6 +60,7 @@ def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
         # The measured distance is within a few cm of the simulator's true one.
         assert abs(result.closest.distance_m - frames.truth.min_distance_m) < 0.06
         ids.add(result.closest_cluster_id)
+        assert result.closest_cluster_id in result.tracks_in_view
     assert len(ids) == 1, "the worker keeps one cluster id"
     assert result.tracked is not None and not result.tracked.restarted
     assert set(result.stage_ms) >= {"foreground", "self_filter", "clustering", "closest", "kalman"}
@@ -83,10 +84,12 @@ def test_a_cluster_shown_not_a_person_counts_only_within_the_decoy_guard(setup, 
     later = pipeline.process(frames.depth_mm, spheres, links, 10.0 + 5 / 30)
     labels = {c.cluster_id: c.label for c in later.clusters}
     assert labels[owner.cluster_id] == "not_person"
-    if guard_m == 0.0:  # shown not a person: it no longer counts
+    if guard_m == 0.0:  # shown not a person: it no longer counts, nor is it in view
         assert later.closest is None or later.closest_cluster_id != owner.cluster_id
+        assert owner.cluster_id not in later.tracks_in_view
     else:  # within the guard it counts whatever the detector said
         assert later.closest_cluster_id == owner.cluster_id
+        assert owner.cluster_id in later.tracks_in_view
 
 
 def test_a_tool_in_hand_is_cold_and_the_skin_warm(setup):
