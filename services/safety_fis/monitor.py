@@ -99,8 +99,9 @@ class ClosestMeasurement:
     robot_point: FloatArray = field(default_factory=lambda: np.zeros(3))
     robot_velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
     temperature_c: float | None = None
-    # The tracked cluster the closest point is on, and every track in view in the same
-    # frame (the lost-person hold tells people apart by these).
+    # The tracked cluster the closest point is on, and every track in view in the same frame
+    # (those the closest pair was taken over, and those merged into them): the lost-person
+    # hold tells people apart by these.
     cluster_id: int = -1
     tracks_in_view: frozenset[int] = frozenset()
 
@@ -247,10 +248,10 @@ class SafetyMonitor:
 
         The near person is in view while their track is (closest or not, or merged into
         another: the closest point covers them), or when the closest point could be them
-        found again: on a track that was not in view beside them, no
-        further than they could have gone since (2.0 m/s, plus Z_S). Otherwise they are lost:
-        nobody measured, or only somebody else (a track in view beside them, or one too far
-        away). The hold ends after `lost_person_hold_s` of such valid measurements.
+        found again: on a track that was not in view beside them, no further than they could
+        have gone since (2.0 m/s, plus Z_S). Otherwise they are lost: nobody measured, or
+        only somebody else (a track in view beside them, or one too far away). The hold ends
+        after `lost_person_hold_s` of such valid measurements.
         """
         near = self._near
         if near is None or (closest.present and not math.isfinite(closest.distance_m)):
