@@ -63,7 +63,9 @@ class RobotBridge:
         )
         self._governor = SpeedGovernor(settings.stop_time_s, settings.rise_rate_per_s)
         self._k_override = 0.0
-        self._accepted: dict[str, SpeedOverride] = {}  # the last accepted, per source
+        # Per source, the override its k comes from: the last accepted, or a rejected one
+        # that lowered it.
+        self._source_overrides: dict[str, SpeedOverride] = {}
         self._rejected = 0
         self._pending: list[SpeedOverride] = []
         self._newest_override_stamp = -1
@@ -154,6 +156,8 @@ class RobotBridge:
                 override.source_stamp_ns, now_ns, now_s,
                 measurement_valid_s=override.t_r + self._dt,
             )  # fmt: skip
+            if verdict.lowered:
+                self._source_overrides[override.source] = override  # its k is the source's now
             if not verdict.accepted:
                 self._rejected += 1
                 self._runtime.counters.add("overrides_rejected")
@@ -163,7 +167,7 @@ class RobotBridge:
                     override.source, verdict.reason, lowered,
                 )  # fmt: skip
                 continue
-            self._accepted[override.source] = override
+            self._source_overrides[override.source] = override
 
     def _record_latency(self, state: RobotState) -> None:
         """Capture to applied, once per capture: repeats of a decision on the same
@@ -215,10 +219,10 @@ class RobotBridge:
         self._was_moving = moving
 
     def _override_in_force(self) -> SpeedOverride | None:
-        return self._accepted.get(self._arbiter.source_in_force(self._now_s))
+        return self._source_overrides.get(self._arbiter.source_in_force(self._now_s))
 
     def _stop_cause(self) -> str:
-        if not self._accepted:
+        if not self._source_overrides:
             return "no override received yet (is the safety FIS running?)"
         in_force = self._override_in_force()
         if in_force is None:

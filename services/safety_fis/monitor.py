@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -100,10 +101,17 @@ class ClosestMeasurement:
     robot_velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
     temperature_c: float | None = None
     # The tracked cluster the closest point is on, and every track in view in the same frame
-    # (those the closest pair was taken over, and those merged into them): the lost-person
-    # hold tells people apart by these.
+    # (those the closest pair was taken over, and those merged into them) with its distance
+    # to the robot: the lost-person hold tells people apart by these. Without them (empty)
+    # the closest point is the only track known.
     cluster_id: int = -1
-    tracks_in_view: frozenset[int] = frozenset()
+    tracks_in_view: Mapping[int, float] = field(default_factory=dict)
+
+    def tracks(self) -> Mapping[int, float]:
+        """Track id -> distance of everyone measured (nobody when nothing is present)."""
+        if not self.present:
+            return {}
+        return self.tracks_in_view or {self.cluster_id: self.distance_m}
 
 
 @dataclass(frozen=True)
@@ -240,18 +248,21 @@ class SafetyMonitor:
 
     @staticmethod
     def _sighting(closest: ClosestMeasurement) -> _NearSighting:
-        others = closest.tracks_in_view - {closest.cluster_id}
+        others = frozenset(closest.tracks()) - {closest.cluster_id}
         return _NearSighting(closest.capture_s, closest.distance_m, closest.cluster_id, others)
 
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:
         """Why the robot is held for a person last seen within nu*S, or None.
 
-        The near person is in view while their track is (closest or not, or merged into
-        another: the closest point covers them), or when the closest point could be them
-        found again: on a track that was not in view beside them, no further than they could
-        have gone since (2.0 m/s, plus Z_S). Otherwise they are lost: nobody measured, or
-        only somebody else (a track in view beside them, or one too far away). The hold ends
-        after `lost_person_hold_s` of such valid measurements.
+        The near person is in view again when a track in view could be them: within the
+        reach they could have covered since (2.0 m/s, plus Z_S), and their own track (closest
+        or not, or merged into another) or one that was not in view beside them (perception
+        finding them again under a new id). Otherwise they are lost: nobody measured, only
+        somebody who was in view beside them, or only tracks beyond that reach (the rest of
+        their body far away while the hand near the robot is hidden). As every track is at
+        least as far as the closest point, the hold ends only where going by the closest
+        distance alone would also end it. It ends after `lost_person_hold_s` of such valid
+        measurements.
         """
         near = self._near
         if near is None or (closest.present and not math.isfinite(closest.distance_m)):
@@ -272,14 +283,12 @@ class SafetyMonitor:
 
     def _in_view(self, near: _NearSighting, closest: ClosestMeasurement) -> bool:
         """Whether this measurement has the near person in view (see `_lost_person`)."""
-        if near.cluster_id >= 0 and near.cluster_id in closest.tracks_in_view:
-            return True
-        if not closest.present or closest.cluster_id in near.others:
-            return False
         params = self.config.separation
         elapsed = max(closest.capture_s - near.capture_s, 0.0)
-        reach = near.distance_m + params.human_speed_near * elapsed
-        return closest.distance_m <= reach + params.z_s
+        reach = near.distance_m + params.human_speed_near * elapsed + params.z_s
+        # No track is taken nearer than the closest point, whatever the message says.
+        return any(max(distance, closest.distance_m) <= reach and track not in near.others
+                   for track, distance in closest.tracks().items())  # fmt: skip
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

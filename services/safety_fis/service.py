@@ -69,7 +69,7 @@ def measurement(message: ClosestPoints) -> ClosestMeasurement:
         robot_point=np.asarray(message.robot_point),
         robot_velocity=np.asarray(message.robot_point_velocity),
         temperature_c=message.human_temperature_c, cluster_id=message.cluster_id,
-        tracks_in_view=frozenset(message.tracks_in_view),
+        tracks_in_view=dict(zip(message.tracks_in_view, message.track_distances_m, strict=True)),
     )  # fmt: skip
 
 

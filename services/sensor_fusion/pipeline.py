@@ -84,11 +84,12 @@ class Perception:
     closest_cluster_id: int
     closest_temperature_c: float | None
     tracked: TrackedPoint | None
-    # The clusters the closest pair was taken over (people, unverified, anything within the
-    # decoy guard) and every track that merged into one of them: whom the separation still
-    # covers. A cluster the detector has shown not to be a person beyond the guard is not
-    # among them: if that verdict is wrong, the person is lost, not seen.
-    tracks_in_view: tuple[int, ...] = ()
+    # Track id -> distance to the robot (m, >= 0) of the clusters the closest pair was taken
+    # over (people, unverified, anything within the decoy guard) and of every track that
+    # merged into one of them (its host's distance): whom the separation still covers. A
+    # cluster the detector has shown not to be a person beyond the guard is not among them:
+    # if that verdict is wrong, the person is lost, not seen.
+    tracks_in_view: dict[int, float] = field(default_factory=dict)
     stage_ms: dict[str, float] = field(default_factory=dict)
     foreground_points: int = 0
 
@@ -140,8 +141,9 @@ class PerceptionPipeline:
         watch.lap("thermal")
         pair, owner, watched = self._closest(temps, spheres, sphere_link,
                                              self.config.decoy_guard_m)  # fmt: skip
-        merged = (track for track, host in self._ids.merged.items() if host in watched)
-        in_view = (*watched, *merged)
+        merged = {track: watched[host] for track, host in self._ids.merged.items()
+                  if host in watched}  # fmt: skip
+        in_view = {**watched, **merged}
         watch.lap("closest")
         tracked, temperature = None, None
         if pair is not None:
@@ -205,15 +207,15 @@ class PerceptionPipeline:
     @staticmethod
     def _closest(
         clusters, spheres, sphere_link, decoy_guard_m: float
-    ) -> tuple[ClosestPair | None, HumanCluster | None, tuple[int, ...]]:
+    ) -> tuple[ClosestPair | None, HumanCluster | None, dict[int, float]]:
         """The closest pair over the people, and over anything within the decoy guard; and the
-        ids of the clusters it was taken over."""
-        best, owner, watched = None, None, []
+        distance of every cluster it was taken over, by id."""
+        best, owner, watched = None, None, {}
         for cluster in clusters:
             pair = closest_pair(cluster.points, spheres, sphere_link)
             if pair is None or (cluster.label == "not_person" and pair.distance_m > decoy_guard_m):
                 continue
-            watched.append(cluster.cluster_id)
+            watched[cluster.cluster_id] = max(0.0, pair.distance_m)
             if best is None or pair.distance_m < best.distance_m:
                 best, owner = pair, cluster
-        return best, owner, tuple(watched)
+        return best, owner, watched

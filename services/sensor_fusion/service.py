@@ -316,7 +316,7 @@ class SensorFusion:
                 **header, present=False, human_point=zero3, robot_point=zero3, distance_m=0.0,
                 link_index=-1, cluster_id=-1, human_temperature_c=None, tracked_point=zero3,
                 tracked_velocity=zero3, tracked_covariance=np.eye(6), robot_point_velocity=zero3,
-                tracks_in_view=(),
+                tracks_in_view=(), track_distances_m=(),
             )  # fmt: skip
         base = state.tcp_pose @ np.linalg.inv(self._model.tcp_pose(state.q))
         model = self._model.with_base_transform(base)
@@ -328,7 +328,8 @@ class SensorFusion:
             cluster_id=result.closest_cluster_id, human_temperature_c=result.closest_temperature_c,
             tracked_point=tracked.position, tracked_velocity=tracked.velocity,
             tracked_covariance=tracked.covariance, robot_point_velocity=v_robot,
-            tracks_in_view=result.tracks_in_view,
+            tracks_in_view=tuple(result.tracks_in_view),
+            track_distances_m=tuple(result.tracks_in_view.values()),
         )  # fmt: skip
 
     # -- status -------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -32,18 +33,26 @@ def override(
     )  # fmt: skip
 
 
-@pytest.fixture
-def bridge(isolated_session):
-    settings = RobotBridgeSettings(cell=CELL, instance="t0", mode="peer")
-    runtime = ServiceRuntime("robot_bridge", settings, session=isolated_session)
-    node = RobotBridge(runtime, settings)
+@contextlib.contextmanager
+def running_bridge(session, **settings):
+    config = RobotBridgeSettings(cell=CELL, instance="t0", mode="peer", **settings)
+    runtime = ServiceRuntime("robot_bridge", config, session=session)
+    node = RobotBridge(runtime, config)
     states: list[RobotState] = []
     runtime.latest(keys.robot_state(CELL), RobotState, "probe", on_message=states.append)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
-    yield isolated_session, states, runtime
-    runtime.close()
-    thread.join(5)
+    try:
+        yield session, states, runtime
+    finally:
+        runtime.close()
+        thread.join(5)
+
+
+@pytest.fixture
+def bridge(isolated_session):
+    with running_bridge(isolated_session) as running:
+        yield running
 
 
 class OverrideSource:
@@ -144,3 +153,19 @@ def test_with_two_sources_the_one_in_force_explains_the_stop_and_counts_no_laten
     finally:
         stopping.stop()
         going.stop()
+
+
+def test_a_rejected_override_that_lowered_k_explains_the_stop(isolated_session):
+    # A watchdog and a T_R long enough that neither is the cause while the test looks.
+    with running_bridge(isolated_session, watchdog_timeout_s=1.0) as (session, states, runtime):
+        publisher = session.declare_publisher(keys.override(CELL))
+        going = override(10, 1.0, t_r=0.9, reason="clear")
+        publisher.put(encode(going))
+        wait_for(lambda: states and states[-1].k_override == 1.0, what="accepted")
+        # Out of order, so rejected, but it asks for less: its k = 0 is in force, and so is
+        # its reason.
+        late = override(9, 0.0, stamp_ns=going.stamp_ns - 1_000_000, t_r=0.9,
+                        reason="stop: d <= S")  # fmt: skip
+        publisher.put(encode(late))
+        wait_for(lambda: states[-1].applied_k == 0.0, what="stopped on it")
+        assert any("(stop: d <= S)" in note for note in runtime.status().notes)

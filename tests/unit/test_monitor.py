@@ -18,13 +18,13 @@ ROBOT = RobotStatus(stamp_s=10.0, stop_time_s=0.3)
 
 
 def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature=34.0,
-             capture_s=9.98, cluster=-1, in_view=()):  # fmt: skip
+             capture_s=9.98, cluster=-1, in_view=None):  # fmt: skip
     # The human on the x axis at `distance` from the robot point at the origin.
     return ClosestMeasurement(
         capture_s=capture_s, present=True, distance_m=distance,
         human_point=np.array([distance, 0.0, 0.0]), human_velocity=np.array(v_h, float),
         robot_point=np.zeros(3), robot_velocity=np.array(v_r, float), temperature_c=temperature,
-        cluster_id=cluster, tracks_in_view=frozenset(in_view),
+        cluster_id=cluster, tracks_in_view=in_view or {},
     )  # fmt: skip
 
 
@@ -100,9 +100,14 @@ def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hol
 
 
 def _hidden_beside_another(monitor):
-    """Cluster 1 slows the robot 0.45 m away with cluster 2 in view; then 1 is hidden."""
-    near = _closest(distance=0.45, capture_s=9.98, cluster=1, in_view=(1, 2))
+    """Cluster 1 slows the robot 0.45 m away with cluster 2 in view 1.2 m away; then 1 is
+    hidden."""
+    near = _closest(distance=0.45, capture_s=9.98, cluster=1, in_view={1: 0.45, 2: 1.2})
     assert monitor.decide(near, ROBOT, 10.0).k < 1.0
+
+
+def _decide_at(monitor, t, closest):
+    return monitor.decide(closest, RobotStatus(t, 0.3), t + 0.01)
 
 
 def test_somebody_else_in_view_beside_the_hidden_person_does_not_end_the_hold():
@@ -111,34 +116,56 @@ def test_somebody_else_in_view_beside_the_hidden_person_does_not_end_the_hold():
     # Cluster 2, 1.2 m away, is where the hidden person could be after 0.33 s, but it was
     # in view beside them: it is somebody else, so the hold runs its whole second.
     other = _lost_frames(
-        monitor, 10.0, 40, lambda t: _closest(distance=1.2, capture_s=t, cluster=2, in_view=(2,))
+        monitor,
+        10.0,
+        40,
+        lambda t: _closest(distance=1.2, capture_s=t, cluster=2, in_view={2: 1.2}),
     )
     assert other[:31] == [0.0] * 31 and other[31:] == [1.0] * 9  # fmt: skip
 
 
-def test_the_hidden_person_seen_again_ends_the_hold_whether_closest_or_not():
+def test_the_hidden_person_seen_again_within_reach_ends_the_hold_whether_closest_or_not():
     monitor = SafetyMonitor()
     _hidden_beside_another(monitor)
-    assert (
-        _lost_frames(monitor, 10.0, 3, lambda t: ClosestMeasurement(t, present=False)) == [0.0] * 3
-    )
-    # Cluster 1 back in view behind cluster 2: the closest point (on 2) covers them.
-    both = _closest(distance=1.0, capture_s=10.1, cluster=2, in_view=(1, 2))
-    decision = monitor.decide(both, RobotStatus(10.1, 0.3), 10.11)
-    assert decision.mode == "fis" and decision.k > 0.0
+    nobody = _lost_frames(monitor, 10.0, 3, lambda t: ClosestMeasurement(t, present=False))
+    assert nobody == [0.0] * 3
+    # 0.12 s later they could be 0.45 + 2.0 * 0.12 + Z_S = 0.79 m away: cluster 1 at 0.7 m,
+    # behind cluster 2 (now the closest, at 0.6 m), is them.
+    both = _closest(distance=0.6, capture_s=10.1, cluster=2, in_view={1: 0.7, 2: 0.6})
+    decision = _decide_at(monitor, 10.1, both)
+    assert decision.mode == "fis" and decision.k < 1.0
+
+
+def test_their_own_track_beyond_their_reach_does_not_end_the_hold():
+    # The hand near the robot hidden, the rest of the same cluster 1.2 m away: still lost.
+    monitor = SafetyMonitor()
+    _hidden_beside_another(monitor)
+    body = _closest(distance=1.2, capture_s=10.01, cluster=1, in_view={1: 1.2})
+    assert _decide_at(monitor, 10.01, body).reason.startswith("person lost from view 0.45 m")
 
 
 def test_a_new_cluster_within_their_reach_may_be_the_hidden_person_found_again():
     monitor = SafetyMonitor()
     _hidden_beside_another(monitor)
     # Cluster 7 was not in view beside them: perception may have found them under a new id.
-    found = _closest(distance=0.6, capture_s=10.05, cluster=7, in_view=(2, 7))
-    assert monitor.decide(found, RobotStatus(10.05, 0.3), 10.06).mode == "fis"
+    found = _closest(distance=0.6, capture_s=10.05, cluster=7, in_view={2: 1.2, 7: 0.6})
+    assert _decide_at(monitor, 10.05, found).mode == "fis"
     # Beyond their reach a new cluster is not them either.
     monitor = SafetyMonitor()
     _hidden_beside_another(monitor)
-    far = _closest(distance=2.0, capture_s=10.05, cluster=7, in_view=(2, 7))
-    assert monitor.decide(far, RobotStatus(10.05, 0.3), 10.06).mode == "fail_safe"
+    far = _closest(distance=2.0, capture_s=10.05, cluster=7, in_view={2: 2.1, 7: 2.0})
+    assert _decide_at(monitor, 10.05, far).mode == "fail_safe"
+
+
+def test_no_track_counts_nearer_than_the_closest_point_nor_without_anybody_present():
+    monitor = SafetyMonitor()
+    _hidden_beside_another(monitor)
+    # A track listed nearer than the closest point is taken at the closest point's distance.
+    forged = _closest(distance=1.2, capture_s=10.01, cluster=2, in_view={1: 0.1, 2: 1.2})
+    assert _decide_at(monitor, 10.01, forged).mode == "fail_safe"
+    # Nobody present: whatever tracks the measurement names, nobody is in view.
+    absent = ClosestMeasurement(10.02, present=False, tracks_in_view={1: 0.45})
+    assert _decide_at(monitor, 10.02, absent).mode == "fail_safe"
 
 
 def test_a_gap_in_the_measurements_starts_the_hold_again():

@@ -61,6 +61,7 @@ def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
         assert abs(result.closest.distance_m - frames.truth.min_distance_m) < 0.06
         ids.add(result.closest_cluster_id)
         assert result.closest_cluster_id in result.tracks_in_view
+        assert min(result.tracks_in_view.values()) == max(0.0, result.closest.distance_m)
     assert len(ids) == 1, "the worker keeps one cluster id"
     assert result.tracked is not None and not result.tracked.restarted
     assert set(result.stage_ms) >= {"foreground", "self_filter", "clustering", "closest", "kalman"}
