@@ -250,8 +250,13 @@ def test_tracker_names_a_blob_merged_into_another() -> None:
     ids = tracker.update(points, labels)
     assert ids.tolist() == [body_id]
     assert tracker.merged == {arm_id: body_id}
-    # A blob that went away is not merged into anything.
+    # A blob that went away is not merged into anything, nor is anything in an empty frame
+    # or one of noise only.
     tracker.update(*frame(body))
+    assert tracker.merged == {}
+    tracker.update(*frame())
+    assert tracker.merged == {}
+    tracker.update(points, np.full(points.shape[0], -1, dtype=np.int32))
     assert tracker.merged == {}
 
 
