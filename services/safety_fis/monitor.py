@@ -16,7 +16,7 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
   (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
   a person lost from view within nu*S of the robot for less than `lost_person_hold_s` of
-  valid measurements (see `SafetyMonitor._lost_person`). The reason says which.
+  valid measurements (`lost_person.LostPersonHold`). The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 
 from common.regions import box_to_spheres_distance, region_bounds
 from services.safety_fis.fuzzy import RiskFactorFis
+from services.safety_fis.lost_person import LostPersonHold
 from services.safety_fis.separation import (
     SeparationParameters,
     SeparationTerms,
@@ -115,17 +116,6 @@ class ClosestMeasurement:
 
 
 @dataclass(frozen=True)
-class _NearSighting:
-    """The last measurement that slowed or stopped the robot: who, how near, and who else was
-    in view then (those are not the near person, whatever they do later)."""
-
-    capture_s: float
-    distance_m: float
-    cluster_id: int
-    others: frozenset[int]
-
-
-@dataclass(frozen=True)
 class RobotStatus:
     stamp_s: float
     stop_time_s: float
@@ -174,9 +164,9 @@ class SafetyMonitor:
         self.config = config or MonitorConfig()
         self._fis = fis or RiskFactorFis()
         self._reaction_times: deque[float] = deque(maxlen=self.config.latency_window)
-        self._near: _NearSighting | None = None
-        self._lost_since: float | None = None  # first capture that could not be that person
-        self._last_lost_capture = -math.inf
+        params = self.config.separation
+        self._hold = LostPersonHold(self.config.lost_person_hold_s, self.config.closest_timeout_s,
+                                    params.human_speed_near, params.z_s)  # fmt: skip
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -226,14 +216,21 @@ class SafetyMonitor:
                             self.config.robot_state_timeout_s)  # fmt: skip
         if stale is not None:
             return _stop(stale, age)
-        lost = self._lost_person(closest)
-        if lost is not None:
-            return _stop(lost, age)
+        if closest.present and not math.isfinite(closest.distance_m):
+            return _stop(f"invalid input: distance {closest.distance_m}", age)
+        tracks = closest.tracks()
+        lost = self._hold.update(closest.capture_s, closest.distance_m, tracks)
         if not closest.present:
+            if lost is not None:
+                return _stop(lost, age)
             return Decision(1.0, self.config.mode, "no person in view", None, None, age)
         try:
             decision = self._separation_decision(closest, robot, age)
-            self._near = self._sighting(closest) if decision.k < 1.0 else None
+            # Even while held: whoever slows the robot now is sighted in turn.
+            self._hold.record(closest.capture_s, closest.cluster_id, closest.distance_m,
+                              tracks, decision.k < 1.0)  # fmt: skip
+            if lost is not None:
+                return _stop(lost, age)
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
             return _stop(f"invalid input: {error}", age)
@@ -245,50 +242,6 @@ class SafetyMonitor:
         if age < -self.config.max_clock_skew_s:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
-
-    @staticmethod
-    def _sighting(closest: ClosestMeasurement) -> _NearSighting:
-        others = frozenset(closest.tracks()) - {closest.cluster_id}
-        return _NearSighting(closest.capture_s, closest.distance_m, closest.cluster_id, others)
-
-    def _lost_person(self, closest: ClosestMeasurement) -> str | None:
-        """Why the robot is held for a person last seen within nu*S, or None.
-
-        The near person is in view again when a track in view could be them: within the
-        reach they could have covered since (2.0 m/s, plus Z_S), and their own track (closest
-        or not, or merged into another) or one that was not in view beside them (perception
-        finding them again under a new id). Otherwise they are lost: nobody measured, only
-        somebody who was in view beside them, or only tracks beyond that reach (the rest of
-        their body far away while the hand near the robot is hidden). As every track is at
-        least as far as the closest point, the hold ends only where going by the closest
-        distance alone would also end it. It ends after `lost_person_hold_s` of such valid
-        measurements.
-        """
-        near = self._near
-        if near is None or (closest.present and not math.isfinite(closest.distance_m)):
-            return None  # an invalid distance is stopped (and not counted) as invalid input
-        if self._in_view(near, closest):
-            self._lost_since = None
-            return None
-        # The hold counts measurements, not time: a gap in them starts it again.
-        gap = closest.capture_s - self._last_lost_capture
-        if self._lost_since is None or gap > self.config.closest_timeout_s:
-            self._lost_since = closest.capture_s
-        self._last_lost_capture = closest.capture_s
-        if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
-            self._near = self._lost_since = None
-            return None
-        return (f"person lost from view {near.distance_m:.2f} m from the robot "
-                f"{closest.capture_s - near.capture_s:.2f} s ago")  # fmt: skip
-
-    def _in_view(self, near: _NearSighting, closest: ClosestMeasurement) -> bool:
-        """Whether this measurement has the near person in view (see `_lost_person`)."""
-        params = self.config.separation
-        elapsed = max(closest.capture_s - near.capture_s, 0.0)
-        reach = near.distance_m + params.human_speed_near * elapsed + params.z_s
-        # No track is taken nearer than the closest point, whatever the message says.
-        return any(max(distance, closest.distance_m) <= reach and track not in near.others
-                   for track, distance in closest.tracks().items())  # fmt: skip
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

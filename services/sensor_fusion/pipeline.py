@@ -60,6 +60,13 @@ class PerceptionConfig:
     decoy_guard_m: float = 0.4
 
 
+def nearest_tracks(tracks: dict[int, float], closest_id: int, limit: int) -> dict[int, float]:
+    """At most `limit` of the tracks in view, the nearest, the closest pair's own first (more
+    than a message holds means a background gone bad, not a crowd)."""
+    order = sorted(tracks.items(), key=lambda item: (item[1], item[0] != closest_id))
+    return dict(order[:limit])
+
+
 @dataclass(frozen=True)
 class DepthCamera:
     camera_id: str

@@ -168,13 +168,56 @@ def test_no_track_counts_nearer_than_the_closest_point_nor_without_anybody_prese
     assert _decide_at(monitor, 10.02, absent).mode == "fail_safe"
 
 
-def test_a_gap_in_the_measurements_starts_the_hold_again():
-    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+def test_a_gap_in_the_measurements_counts_as_at_most_the_closest_timeout():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, closest_timeout_s=0.15))
     monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
     assert _lost_frames(monitor, 10.0, 20) == [0.0] * 20  # 0.63 s of frames without them
-    # Perception silent for 2 s (the monitor stops on the stale input meanwhile): the hold
-    # does not run out in the gap, it needs 1 s of frames again.
-    assert _lost_frames(monitor, 12.6, 30) == [0.0] * 30
+    # Perception silent for 2 s (the monitor stops on the stale input meanwhile): the gap
+    # counts as 0.15 s, so 0.22 s of frames are still needed (7 frames), not 1.37 s.
+    assert _lost_frames(monitor, 12.6, 30) == [0.0] * 7 + [1.0] * 23
+
+
+def test_sparse_measurements_with_somebody_else_in_view_do_not_hold_forever():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, closest_timeout_s=0.15))
+    _hidden_beside_another(monitor)
+    # Every 0.2 s (each fresh when decided), always cluster 2, never the hidden one: each gap
+    # counts 0.15 s, so the hold ends after about 1 / 0.15 measurements.
+    ks = [
+        monitor.decide(
+            _closest(distance=2.5, capture_s=t, cluster=2, in_view={2: 2.5}),
+            RobotStatus(t, 0.3),
+            t + 0.01,
+        ).k
+        for t in 10.0 + 0.2 * np.arange(12)
+    ]
+    assert ks == [0.0] * 7 + [1.0] * 5
+
+
+def test_somebody_who_came_near_during_a_hold_and_vanished_holds_the_robot_in_turn():
+    # A slows the robot at 0.5 m with B 2.0 m away; A is hidden while B walks up to 0.7 m;
+    # then nobody is measured. A's hold runs out at 1 s; B's, from when B vanished, later.
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    start = _closest(distance=0.5, capture_s=0.0, cluster=1, in_view={1: 0.5, 2: 2.0})
+    assert monitor.decide(start, RobotStatus(0.0, 0.3), 0.01).k < 1.0
+    ks = []
+    for i in range(1, 90):
+        t = i / 30
+        if t < 0.8:
+            b = max(0.7, 2.0 - 1.7 * t)
+            closest = _closest(distance=b, capture_s=t, cluster=2, in_view={2: b})
+        else:
+            closest = ClosestMeasurement(t, present=False)
+        ks.append(monitor.decide(closest, RobotStatus(t, 0.3), t + 0.01).k)
+    held_until = max(i for i, k in enumerate(ks, start=1) if k == 0.0) / 30
+    assert all(k == 0.0 for k in ks[: round(1.8 * 30) - 1]), "held while B may be near"
+    assert 1.8 <= held_until <= 1.85
+
+
+def test_the_hold_reason_names_the_nearest_person_lost():
+    monitor = SafetyMonitor()
+    _hidden_beside_another(monitor)
+    decision = monitor.decide(ClosestMeasurement(9.99, present=False), ROBOT, 10.0)
+    assert decision.reason == "person lost from view 0.45 m from the robot 0.01 s ago"
 
 
 def test_the_lost_person_hold_reason_names_where_the_person_was():

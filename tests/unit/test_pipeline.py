@@ -5,7 +5,7 @@ import pytest
 
 from common.robot_model import sia5d
 from services.robot_bridge.trajectory import default_sia5d_task
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
+from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, nearest_tracks
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
@@ -220,3 +220,9 @@ def test_the_tracked_velocity_follows_the_reaching_hand(setup):
     # 0.22 and 0.55: the constant-velocity model with the paper's Q lags the hand's
     # accelerations, and the closest point slides over the hand's surface).
     assert np.median(errors) < 0.25 and np.percentile(errors, 90) < 0.6, summary
+
+
+def test_at_most_so_many_tracks_are_sent_the_nearest_with_the_closest_first():
+    tracks = {7: 0.5, 3: 0.5, 1: 2.0, 9: 1.0}
+    assert nearest_tracks(tracks, closest_id=7, limit=2) == {7: 0.5, 3: 0.5}
+    assert list(nearest_tracks(tracks, closest_id=7, limit=10)) == [7, 3, 9, 1]
