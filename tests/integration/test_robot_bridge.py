@@ -136,23 +136,31 @@ def test_overrides_on_a_measurement_older_than_t_r_stop_the_robot(bridge):
         source.stop()
 
 
-def test_with_two_sources_the_one_in_force_explains_the_stop_and_counts_no_latency(bridge):
-    session, states, runtime = bridge
-    # fis-a stops the robot fail-safe; fis-b, publishing as often, would let it go.
-    stopping = OverrideSource(session, k=0.0, source="fis-a", mode="fail_safe",
-                              reason="robot state 0.2 s old")  # fmt: skip
-    going = OverrideSource(session, k=1.0, source="fis-b", mode="fis", reason="clear")
-    try:
-        wait_for(lambda: stopping.seq > 20 and going.seq > 20, what="both sources publishing")
-        status = runtime.status()
-        assert any("from fis-a (robot state 0.2 s old)" in note for note in status.notes)
-        # A fail-safe stop is stamped when made: it is no capture-to-apply latency, whichever
-        # source the bridge heard last.
-        assert status.details["capture_to_apply_ms_p50"] is None
-        assert states[-1].applied_k == 0.0
-    finally:
-        stopping.stop()
-        going.stop()
+def test_with_two_sources_the_one_in_force_explains_the_stop_and_counts_no_latency(
+    isolated_session,
+):
+    # A watchdog and a T_R long enough that fis-a never lapses while the test looks.
+    with running_bridge(isolated_session, watchdog_timeout_s=1.0) as (session, states, runtime):
+        # fis-a stops the robot fail-safe; fis-b, publishing as often, would let it go.
+        stopping = OverrideSource(session, k=0.0, t_r=0.9, source="fis-a", mode="fail_safe",
+                                  reason="robot state 0.2 s old")  # fmt: skip
+        going = None
+        try:
+            wait_for(lambda: any("from fis-a" in n for n in runtime.status().notes),
+                     what="fis-a in force")  # fmt: skip
+            going = OverrideSource(session, k=1.0, t_r=0.9, source="fis-b", mode="fis",
+                                   reason="clear")  # fmt: skip
+            wait_for(lambda: going.seq > 20, what="fis-b publishing")
+            status = runtime.status()
+            assert any("from fis-a (robot state 0.2 s old)" in note for note in status.notes)
+            # A fail-safe stop is stamped when made: it is no capture-to-apply latency,
+            # whichever source the bridge heard last.
+            assert status.details["capture_to_apply_ms_p50"] is None
+            assert states[-1].applied_k == 0.0
+        finally:
+            stopping.stop()
+            if going is not None:
+                going.stop()
 
 
 def test_a_rejected_override_that_lowered_k_explains_the_stop(isolated_session):
