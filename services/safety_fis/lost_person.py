@@ -12,11 +12,14 @@ person who comes near during one hold and then vanishes holds it in turn.
 
 A sighting is in view again when a track within the reach the person could have covered
 since (2.0 m/s, plus Z_S) is their own (closest or not) or one that was not in view beside
-them (perception finding them again under a new id). No track is taken nearer than the
-closest point, so a sighting is found only where going by the closest distance alone would
-also find it. A sighting lost for `hold_s` of measurements is dropped; a gap in the
-measurements (perception silent: the robot is stopped on the stale input meanwhile) counts
-as at most `gap_credit_s`, so the hold needs measurements to end, and yet always ends.
+them (perception finding them again under a new id); one track is one person. No track is
+taken nearer than the closest point, so a sighting is found only where going by the closest
+distance alone would also find it. A person found again is sighted where they could be at
+most, so the reach never grows faster than 2.0 m/s. People in view who did not slow the
+robot keep their sightings within the widest nu*S anybody could have. A sighting lost for
+`hold_s` of measurements is dropped; a gap in the measurements (perception silent: the
+robot is stopped on the stale input meanwhile) counts as at most `gap_credit_s`, so the
+hold needs measurements to end, and yet always ends.
 """
 
 from __future__ import annotations
@@ -56,17 +59,20 @@ class LostPersonHold:
     ) -> str | None:
         """Account one measurement (`tracks` empty: nobody present); why the robot is held,
         or None."""
+        sightings = self.sightings
+        found = self._assign(sightings, capture_s, closest_distance_m, tracks)
         lost: list[Sighting] = []
         seen: dict[int, Sighting] = {}
-        for sighting in self.sightings:
-            track = self._found_as(sighting, capture_s, closest_distance_m, tracks)
-            if track is None:
+        for index, sighting in enumerate(sightings):
+            if index not in found:
                 if self._still_held(sighting, capture_s):
                     lost.append(sighting)
-            else:
-                distance = max(tracks[track], closest_distance_m)
-                if track not in seen or distance < seen[track].distance_m:
-                    seen[track] = Sighting(capture_s, distance, track, frozenset(tracks) - {track})
+                continue
+            track, distance = found[index]
+            # Where they could be at most, not where the track is: Z_S is added once.
+            elapsed = max(capture_s - sighting.capture_s, 0.0)
+            distance = min(distance, sighting.distance_m + self.human_speed_m_s * elapsed)
+            seen[track] = Sighting(capture_s, distance, track, frozenset(tracks) - {track})
         self._lost, self._seen = lost, seen
         if not lost:
             return None
@@ -76,31 +82,42 @@ class LostPersonHold:
 
     def record(
         self, capture_s: float, closest_track: int, closest_distance_m: float,
-        tracks: Mapping[int, float], slowed: bool,
+        tracks: Mapping[int, float], slowed: bool, near_m: float,
     ) -> None:  # fmt: skip
-        """The decision on the closest track of the measurement just updated: slowing makes it
-        a sighting; full speed means everyone in view is beyond nu*S."""
-        if not slowed:
-            self._seen.clear()
-            return
-        others = frozenset(tracks) - {closest_track}
-        self._seen[closest_track] = Sighting(capture_s, closest_distance_m, closest_track, others)
+        """The decision on the closest track of the measurement just updated: slowing (or
+        stopping, whatever the reason) makes it a sighting. Otherwise the people in view keep
+        their sightings only within `near_m`, the widest nu*S anybody could have (S is the
+        closest person's only)."""
+        if slowed:
+            # A person just found again on this track stays where they could be at most.
+            found = self._seen.get(closest_track)
+            distance = min(closest_distance_m, found.distance_m if found else math.inf)
+            others = frozenset(tracks) - {closest_track}
+            self._seen[closest_track] = Sighting(capture_s, distance, closest_track, others)
+        else:
+            self._seen = {t: s for t, s in self._seen.items() if s.distance_m < near_m}
 
-    def _found_as(
-        self, sighting: Sighting, capture_s: float, closest_distance_m: float,
+    def _assign(
+        self, sightings: tuple[Sighting, ...], capture_s: float, closest_distance_m: float,
         tracks: Mapping[int, float],
-    ) -> int | None:  # fmt: skip
-        """The track the sighted person is in view as, or None."""
-        elapsed = max(capture_s - sighting.capture_s, 0.0)
-        reach = sighting.distance_m + self.human_speed_m_s * elapsed + self.z_s_m
-        candidates = {
-            track: max(distance, closest_distance_m)
-            for track, distance in tracks.items()
-            if track not in sighting.others and max(distance, closest_distance_m) <= reach
-        }
-        if sighting.track in candidates:
-            return sighting.track
-        return min(candidates, key=candidates.__getitem__, default=None)
+    ) -> dict[int, tuple[int, float]]:  # fmt: skip
+        """Sighting index -> (track, distance) of those in view: one person per track, their
+        own track first, then the nearest."""
+        pairs = []
+        for index, sighting in enumerate(sightings):
+            elapsed = max(capture_s - sighting.capture_s, 0.0)
+            reach = sighting.distance_m + self.human_speed_m_s * elapsed + self.z_s_m
+            for track, distance in tracks.items():
+                distance = max(distance, closest_distance_m)  # none nearer than the closest
+                if track not in sighting.others and distance <= reach:
+                    pairs.append((track != sighting.track, distance, index, track))
+        found: dict[int, tuple[int, float]] = {}
+        taken: set[int] = set()
+        for _, distance, index, track in sorted(pairs):
+            if index not in found and track not in taken:
+                found[index] = (track, distance)
+                taken.add(track)
+        return found
 
     def _still_held(self, sighting: Sighting, capture_s: float) -> bool:
         if sighting.lost_since_s is None:

@@ -81,8 +81,8 @@ class MonitorConfig:
     def __post_init__(self) -> None:
         if self.closest_timeout_s <= 0 or self.robot_state_timeout_s <= 0:
             raise ValueError("timeouts must be positive")
-        if self.lost_person_hold_s < 0:
-            raise ValueError("lost_person_hold_s must not be negative")
+        if not (math.isfinite(self.lost_person_hold_s) and self.lost_person_hold_s >= 0):
+            raise ValueError("lost_person_hold_s must be finite and not negative")
         if self.latency_window < 10:
             raise ValueError("latency_window must hold at least 10 samples")
         if not self.max_clock_skew_s >= 0:
@@ -104,7 +104,7 @@ class ClosestMeasurement:
     # The tracked cluster the closest point is on, and every track in view in the same frame
     # (those the closest pair was taken over, and those merged into them) with its distance
     # to the robot: the lost-person hold tells people apart by these. Without them (empty)
-    # the closest point is the only track known.
+    # the closest point's is the only track known.
     cluster_id: int = -1
     tracks_in_view: Mapping[int, float] = field(default_factory=dict)
 
@@ -112,7 +112,7 @@ class ClosestMeasurement:
         """Track id -> distance of everyone measured (nobody when nothing is present)."""
         if not self.present:
             return {}
-        return self.tracks_in_view or {self.cluster_id: self.distance_m}
+        return {**self.tracks_in_view, self.cluster_id: self.distance_m}
 
 
 @dataclass(frozen=True)
@@ -227,12 +227,16 @@ class SafetyMonitor:
         try:
             decision = self._separation_decision(closest, robot, age)
             # Even while held: whoever slows the robot now is sighted in turn.
+            near_m = self._widest_warning(closest, robot)
             self._hold.record(closest.capture_s, closest.cluster_id, closest.distance_m,
-                              tracks, decision.k < 1.0)  # fmt: skip
+                              tracks, decision.k < 1.0, near_m)  # fmt: skip
             if lost is not None:
                 return _stop(lost, age)
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
+            # The robot stops on this measurement: whoever it shows is sighted.
+            self._hold.record(closest.capture_s, closest.cluster_id, closest.distance_m,
+                              tracks, True, math.inf)  # fmt: skip
             return _stop(f"invalid input: {error}", age)
 
     def _stale(self, what: str, age: float, timeout: float) -> str | None:
@@ -242,6 +246,14 @@ class SafetyMonitor:
         if age < -self.config.max_clock_skew_s:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
+
+    def _widest_warning(self, closest: ClosestMeasurement, robot: RobotStatus) -> float:
+        """nu*S for anybody in view: alpha 1, the near human speed, and the robot point's
+        whole speed (not only its approach)."""
+        speed = float(np.linalg.norm(closest.robot_velocity))
+        params = self._parameters(robot, speed)
+        terms = protective_separation(params.human_speed_near, speed, 1.0, params)
+        return params.nu * terms.s
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

@@ -213,6 +213,60 @@ def test_somebody_who_came_near_during_a_hold_and_vanished_holds_the_robot_in_tu
     assert 1.8 <= held_until <= 1.85
 
 
+def _ks(frames, config=None):
+    """k of each measurement in `frames` (functions of t), 30 Hz from t = 0."""
+    monitor = SafetyMonitor(config or MonitorConfig())
+    return [monitor.decide(f(i / 30), RobotStatus(i / 30, 0.3), i / 30 + 0.01).k
+            for i, f in enumerate(frames)]  # fmt: skip
+
+
+def _at(distance, cluster, in_view, v_h=(0.0, 0.0, 0.0)):
+    return lambda t: _closest(distance=distance, capture_s=t, cluster=cluster, in_view=in_view,
+                              v_h=v_h)  # fmt: skip
+
+
+def test_a_new_track_receding_faster_than_a_person_can_is_not_them_for_long():
+    # A hidden 0.5 m away; a new track 9 recedes at 4.5 m/s: within A's reach only if Z_S
+    # were added again at every frame.
+    frames = [_at(0.5, 1, {1: 0.5}), _at(0.6, 9, {9: 0.6}), _at(0.75, 9, {9: 0.75}),
+              _at(0.9, 9, {9: 0.9})]  # fmt: skip
+    assert _ks(frames)[2:] == [0.0, 0.0]
+
+
+def test_one_track_is_one_person():
+    # B, then A beside B, slow the robot; both vanish and one new track appears and recedes.
+    frames = [_at(0.6, 2, {2: 0.6}), _at(0.5, 1, {1: 0.5, 2: 0.6}), _at(0.6, 5, {5: 0.6}),
+              _at(0.7, 5, {5: 0.7}), _at(0.85, 5, {5: 0.85})]  # fmt: skip
+    assert _ks(frames)[2:] == [0.0] * 3
+
+
+def test_a_person_in_view_keeps_their_sighting_while_somebody_else_is_clear():
+    # A, approaching at 1.5 m/s, slows the robot 0.8 m away; then B, standing, is the closest
+    # and clear (S of a still person: 0.40 m) with A just behind, whose own S is larger; then
+    # A is hidden.
+    frames = [_at(0.8, 1, {1: 0.8}, v_h=(-1.5, 0.0, 0.0)), _at(0.82, 2, {1: 0.85, 2: 0.82}),
+              _at(0.82, 2, {2: 0.82})]  # fmt: skip
+    ks = _ks(frames)
+    assert ks[0] < 1.0 and ks[1:] == [1.0, 0.0]
+
+
+def test_a_measurement_that_stopped_the_robot_as_invalid_sights_whoever_it_shows():
+    bad = _at(0.3, 1, {1: 0.3}, v_h=(math.nan, 0.0, 0.0))
+    frames = [bad] * 3 + [lambda t: ClosestMeasurement(t, present=False)] * 2
+    assert _ks(frames) == [0.0] * 5
+
+
+def test_the_closest_track_counts_even_when_the_list_of_tracks_leaves_it_out():
+    # Cluster 1 is measured but the tracks in view name 3 and 2: a person standing in view is
+    # slowed for, not held as lost, however often the same measurement is decided.
+    monitor = SafetyMonitor()
+    standing = _closest(distance=0.45, capture_s=0.0, cluster=1, in_view={3: 0.45, 2: 1.2})
+    for i in range(10):
+        decision = monitor.decide(standing, RobotStatus(0.001 * i, 0.3), 0.001 * i + 0.001)
+        assert decision.mode == "fis" and 0.0 <= decision.k < 1.0
+    assert len(monitor._hold.sightings) == 1
+
+
 def test_the_hold_reason_names_the_nearest_person_lost():
     monitor = SafetyMonitor()
     _hidden_beside_another(monitor)
