@@ -152,21 +152,9 @@ class HumanClusters(Message):
         return self
 
 
-TrackId = Annotated[int, Field(ge=0, strict=True)]
-MAX_TRACKS = 256
-
-
 class ClosestPoints(Message):
-    """`perception/closest`: the closest human-robot pair, raw and Kalman-tracked.
+    """`perception/closest`: the closest human-robot pair, raw and Kalman-tracked."""
 
-    Version 2 adds the tracks in view: the clusters the closest pair was taken over in this
-    frame and every track merged into one of them, each with its distance to the robot (a
-    merged track: its host's), none nearer than `distance_m`. The safety FIS tells a hidden
-    person from somebody else by these.
-    """
-
-    SCHEMA_VERSION: ClassVar[int] = 2
-    schema_version: int = 2
     present: bool
     human_point: Vector3
     robot_point: Vector3
@@ -178,25 +166,6 @@ class ClosestPoints(Message):
     tracked_velocity: Annotated[np.ndarray, ArraySpec("f8", (3,), "m/s")]
     tracked_covariance: Annotated[np.ndarray, ArraySpec("f8", (6, 6))]
     robot_point_velocity: Annotated[np.ndarray, ArraySpec("f8", (3,), "m/s")]
-    tracks_in_view: Annotated[tuple[TrackId, ...], Field(max_length=MAX_TRACKS)]
-    track_distances_m: Annotated[tuple[NonNegative, ...], Field(max_length=MAX_TRACKS)]
-
-    @model_validator(mode="after")
-    def _tracks_consistent(self):
-        tracks, distances = self.tracks_in_view, self.track_distances_m
-        if len(tracks) != len(distances):
-            raise ValueError("one distance per track in view (tracks_in_view)")
-        if len(set(tracks)) != len(tracks):
-            raise ValueError("tracks_in_view repeats a track")
-        if not self.present:
-            if tracks:
-                raise ValueError("nobody present, yet tracks_in_view is not empty")
-            return self
-        if self.cluster_id not in tracks:
-            raise ValueError("cluster_id must be one of tracks_in_view")
-        if min(distances) < self.distance_m:
-            raise ValueError("a track in view nearer than the closest pair (tracks_in_view)")
-        return self
 
 
 class RegionPrediction(Message):

@@ -81,8 +81,6 @@ def all_samples() -> list[m.Message]:
             tracked_velocity=np.zeros(3),
             tracked_covariance=np.eye(6),
             robot_point_velocity=np.zeros(3),
-            tracks_in_view=(1, 3),
-            track_distances_m=(1.2, 0.51),
         ),
         m.RegionPrediction(
             **HEADER,

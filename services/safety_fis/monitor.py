@@ -15,8 +15,9 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   T_R (S covers the person's motion for T_R after the capture, no longer), a stale robot
   state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
   (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
-  a person lost from view within nu*S of the robot for less than `lost_person_hold_s` of
-  valid measurements (`lost_person.LostPersonHold`). The reason says which.
+  a person lost from view within nu*S of the robot (nobody measured, or only something
+  further than they could have gone) for less than `lost_person_hold_s` of valid
+  measurements. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -38,7 +39,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -47,7 +47,6 @@ from numpy.typing import NDArray
 
 from common.regions import box_to_spheres_distance, region_bounds
 from services.safety_fis.fuzzy import RiskFactorFis
-from services.safety_fis.lost_person import LostPersonHold
 from services.safety_fis.separation import (
     SeparationParameters,
     SeparationTerms,
@@ -101,18 +100,6 @@ class ClosestMeasurement:
     robot_point: FloatArray = field(default_factory=lambda: np.zeros(3))
     robot_velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
     temperature_c: float | None = None
-    # The tracked cluster the closest point is on, and every track in view in the same frame
-    # (those the closest pair was taken over, and those merged into them) with its distance
-    # to the robot: the lost-person hold tells people apart by these. Without them (empty)
-    # the closest point's is the only track known.
-    cluster_id: int = -1
-    tracks_in_view: Mapping[int, float] = field(default_factory=dict)
-
-    def tracks(self) -> Mapping[int, float]:
-        """Track id -> distance of everyone measured (nobody when nothing is present)."""
-        if not self.present:
-            return {}
-        return {**self.tracks_in_view, self.cluster_id: self.distance_m}
 
 
 @dataclass(frozen=True)
@@ -164,9 +151,9 @@ class SafetyMonitor:
         self.config = config or MonitorConfig()
         self._fis = fis or RiskFactorFis()
         self._reaction_times: deque[float] = deque(maxlen=self.config.latency_window)
-        params = self.config.separation
-        self._hold = LostPersonHold(self.config.lost_person_hold_s, self.config.closest_timeout_s,
-                                    params.human_speed_near, params.z_s)  # fmt: skip
+        self._near: tuple[float, float] | None = None  # (capture, d): last seen within nu*S
+        self._lost_since: float | None = None  # first capture that could not be that person
+        self._last_lost_capture = -math.inf
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -216,27 +203,19 @@ class SafetyMonitor:
                             self.config.robot_state_timeout_s)  # fmt: skip
         if stale is not None:
             return _stop(stale, age)
-        if closest.present and not math.isfinite(closest.distance_m):
-            return _stop(f"invalid input: distance {closest.distance_m}", age)
-        tracks = closest.tracks()
-        lost = self._hold.update(closest.capture_s, closest.distance_m, tracks)
+        lost = self._lost_person(closest)
+        if lost is not None:
+            return _stop(lost, age)
         if not closest.present:
-            if lost is not None:
-                return _stop(lost, age)
             return Decision(1.0, self.config.mode, "no person in view", None, None, age)
         try:
             decision = self._separation_decision(closest, robot, age)
-            # Even while held: whoever slows the robot now is sighted in turn.
-            near_m = self._widest_warning(closest, robot)
-            self._hold.record(closest.capture_s, closest.cluster_id, closest.distance_m,
-                              tracks, decision.k < 1.0, near_m)  # fmt: skip
-            if lost is not None:
-                return _stop(lost, age)
+            self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
-            # The robot stops on this measurement: whoever it shows is sighted.
-            self._hold.record(closest.capture_s, closest.cluster_id, closest.distance_m,
-                              tracks, True, math.inf)  # fmt: skip
+            # The robot stops on this measurement: whoever it shows is a near sighting.
+            if math.isfinite(closest.distance_m):
+                self._near = (closest.capture_s, float(closest.distance_m))
             return _stop(f"invalid input: {error}", age)
 
     def _stale(self, what: str, age: float, timeout: float) -> str | None:
@@ -247,13 +226,36 @@ class SafetyMonitor:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
 
-    def _widest_warning(self, closest: ClosestMeasurement, robot: RobotStatus) -> float:
-        """nu*S for anybody in view: alpha 1, the near human speed, and the robot point's
-        whole speed (not only its approach)."""
-        speed = float(np.linalg.norm(closest.robot_velocity))
-        params = self._parameters(robot, speed)
-        terms = protective_separation(params.human_speed_near, speed, 1.0, params)
-        return params.nu * terms.s
+    def _lost_person(self, closest: ClosestMeasurement) -> str | None:
+        """Why the robot is held for a person last seen within nu*S, or None.
+
+        The measurement cannot be that person when it has nobody, or its closest point is
+        further than they could have gone since (2.0 m/s, plus Z_S): another cluster far
+        away, while the near one is hidden. The hold ends after `lost_person_hold_s` of
+        such valid measurements, or when one could be the person again.
+        """
+        if self._near is None or (closest.present and not math.isfinite(closest.distance_m)):
+            return None  # an invalid distance is stopped (and not counted) as invalid input
+        seen_s, distance = self._near
+        params = self.config.separation
+        reach = distance + params.human_speed_near * max(closest.capture_s - seen_s, 0.0)
+        if closest.present and closest.distance_m <= reach + params.z_s:
+            self._lost_since = None
+            return None
+        # The hold counts measurements, not time: a gap in them (perception silent, the robot
+        # stopped on the stale input meanwhile) counts as at most the closest-point timeout,
+        # so the hold needs measurements to end, and yet always ends.
+        gap = closest.capture_s - self._last_lost_capture
+        if self._lost_since is None:
+            self._lost_since = closest.capture_s
+        elif gap > self.config.closest_timeout_s:
+            self._lost_since += gap - self.config.closest_timeout_s
+        self._last_lost_capture = max(self._last_lost_capture, closest.capture_s)
+        if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
+            self._near = self._lost_since = None
+            return None
+        return (f"person lost from view {distance:.2f} m from the robot "
+                f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,

@@ -68,8 +68,7 @@ def measurement(message: ClosestPoints) -> ClosestMeasurement:
         human_velocity=np.asarray(message.tracked_velocity),
         robot_point=np.asarray(message.robot_point),
         robot_velocity=np.asarray(message.robot_point_velocity),
-        temperature_c=message.human_temperature_c, cluster_id=message.cluster_id,
-        tracks_in_view=dict(zip(message.tracks_in_view, message.track_distances_m, strict=True)),
+        temperature_c=message.human_temperature_c,
     )  # fmt: skip
 
 

@@ -175,11 +175,6 @@ class ClusterTracker:
     a pair whose centroids are within `gate_m` costs 1 + distance / gate_m (so any overlap match
     beats any distance match); other pairs are not allowed. Unmatched clusters get fresh ids
     (never reused); a track unseen for more than `max_missed` frames is retired.
-
-    A track left unmatched because its cluster merged into another (an arm joining the body,
-    a worker touching a cart) is not gone: `merged` names, for the last frame, every such
-    track whose last voxels lie at least `min_containment` within one cluster, and that
-    cluster's id.
     """
 
     _FORBIDDEN = 1e6
@@ -190,7 +185,6 @@ class ClusterTracker:
         gate_m: float = 0.5,
         min_iou: float = 0.1,
         max_missed: int = 5,
-        min_containment: float = 0.5,
     ) -> None:
         if voxel_m <= 0.0 or gate_m <= 0.0:
             raise ValueError("voxel_m and gate_m must be > 0")
@@ -198,10 +192,8 @@ class ClusterTracker:
         self.gate_m = gate_m
         self.min_iou = min_iou
         self.max_missed = max_missed
-        self.min_containment = min_containment
         self._tracks: list[_Track] = []
         self._next_id = 0
-        self.merged: dict[int, int] = {}
 
     @property
     def live_ids(self) -> list[int]:
@@ -219,27 +211,8 @@ class ClusterTracker:
         matched_tracks = self._associate(keys, centroids, present, ids)
         for k in np.flatnonzero(present & (ids < 0)):
             ids[k] = self._new_track(keys[k], centroids[k])
-        self.merged = self._merged(keys, ids, n_old, matched_tracks)
         self._age(n_old, matched_tracks)
         return ids
-
-    def _merged(
-        self, keys: list[np.ndarray], ids: np.ndarray, n_old: int, matched: set[int]
-    ) -> dict[int, int]:
-        """Unmatched old tracks lying mostly within a cluster of this frame: track id -> its
-        id."""
-        hosts = np.flatnonzero(ids >= 0)
-        merged: dict[int, int] = {}
-        for i in set(range(n_old)) - matched:
-            track = self._tracks[i]
-            if track.keys.size == 0 or hosts.size == 0:
-                continue
-            inside = [np.intersect1d(track.keys, keys[k], assume_unique=True).size
-                      for k in hosts]  # fmt: skip
-            best = int(np.argmax(inside))
-            if inside[best] >= self.min_containment * track.keys.size:
-                merged[track.id] = int(ids[hosts[best]])
-        return merged
 
     def _describe(
         self, points: np.ndarray, labels: np.ndarray, n_clusters: int

@@ -60,13 +60,6 @@ class PerceptionConfig:
     decoy_guard_m: float = 0.4
 
 
-def nearest_tracks(tracks: dict[int, float], closest_id: int, limit: int) -> dict[int, float]:
-    """At most `limit` of the tracks in view, the nearest, the closest pair's own first (more
-    than a message holds means a background gone bad, not a crowd)."""
-    order = sorted(tracks.items(), key=lambda item: (item[1], item[0] != closest_id))
-    return dict(order[:limit])
-
-
 @dataclass(frozen=True)
 class DepthCamera:
     camera_id: str
@@ -91,12 +84,6 @@ class Perception:
     closest_cluster_id: int
     closest_temperature_c: float | None
     tracked: TrackedPoint | None
-    # Track id -> distance to the robot (m, >= 0) of the clusters the closest pair was taken
-    # over (people, unverified, anything within the decoy guard) and of every track that
-    # merged into one of them (its host's distance): whom the separation still covers. A
-    # cluster the detector has shown not to be a person beyond the guard is not among them:
-    # if that verdict is wrong, the person is lost, not seen.
-    tracks_in_view: dict[int, float] = field(default_factory=dict)
     stage_ms: dict[str, float] = field(default_factory=dict)
     foreground_points: int = 0
 
@@ -146,11 +133,7 @@ class PerceptionPipeline:
         clusters = self._clusters(points, time_s, watch)
         temps = self._temperatures(clusters, temperature_c)
         watch.lap("thermal")
-        pair, owner, watched = self._closest(temps, spheres, sphere_link,
-                                             self.config.decoy_guard_m)  # fmt: skip
-        merged = {track: watched[host] for track, host in self._ids.merged.items()
-                  if host in watched}  # fmt: skip
-        in_view = {**watched, **merged}
+        pair, owner = self._closest(temps, spheres, sphere_link, self.config.decoy_guard_m)
         watch.lap("closest")
         tracked, temperature = None, None
         if pair is not None:
@@ -162,7 +145,7 @@ class PerceptionPipeline:
         watch.lap("kalman")
         return Perception(
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
-            in_view, watch.ms, count,
+            watch.ms, count,
         )  # fmt: skip
 
     def _foreground_points(self, depth_mm: dict, watch: _Stopwatch) -> NDArray[np.float32]:
@@ -214,15 +197,13 @@ class PerceptionPipeline:
     @staticmethod
     def _closest(
         clusters, spheres, sphere_link, decoy_guard_m: float
-    ) -> tuple[ClosestPair | None, HumanCluster | None, dict[int, float]]:
-        """The closest pair over the people, and over anything within the decoy guard; and the
-        distance of every cluster it was taken over, by id."""
-        best, owner, watched = None, None, {}
+    ) -> tuple[ClosestPair | None, HumanCluster | None]:
+        """The closest pair over the people, and over anything within the decoy guard."""
+        best, owner = None, None
         for cluster in clusters:
             pair = closest_pair(cluster.points, spheres, sphere_link)
             if pair is None or (cluster.label == "not_person" and pair.distance_m > decoy_guard_m):
                 continue
-            watched[cluster.cluster_id] = max(0.0, pair.distance_m)
             if best is None or pair.distance_m < best.distance_m:
                 best, owner = pair, cluster
-        return best, owner, watched
+        return best, owner

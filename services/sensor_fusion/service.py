@@ -26,7 +26,6 @@ from common import keys
 from common.camera import CameraIntrinsics
 from common.codec import CodecError, decode
 from common.messages import (
-    MAX_TRACKS,
     CameraInfo,
     ClosestPoints,
     DepthFrame,
@@ -47,7 +46,6 @@ from services.sensor_fusion.pipeline import (
     Perception,
     PerceptionConfig,
     PerceptionPipeline,
-    nearest_tracks,
     thin_points,
 )
 from services.sensor_fusion.segmentation import BackgroundModel
@@ -318,9 +316,7 @@ class SensorFusion:
                 **header, present=False, human_point=zero3, robot_point=zero3, distance_m=0.0,
                 link_index=-1, cluster_id=-1, human_temperature_c=None, tracked_point=zero3,
                 tracked_velocity=zero3, tracked_covariance=np.eye(6), robot_point_velocity=zero3,
-                tracks_in_view=(), track_distances_m=(),
             )  # fmt: skip
-        nearest = nearest_tracks(result.tracks_in_view, result.closest_cluster_id, MAX_TRACKS)
         base = state.tcp_pose @ np.linalg.inv(self._model.tcp_pose(state.q))
         model = self._model.with_base_transform(base)
         v_robot = robot_point_velocity(model, state.q, state.q_dot, pair.link_index,
@@ -331,7 +327,6 @@ class SensorFusion:
             cluster_id=result.closest_cluster_id, human_temperature_c=result.closest_temperature_c,
             tracked_point=tracked.position, tracked_velocity=tracked.velocity,
             tracked_covariance=tracked.covariance, robot_point_velocity=v_robot,
-            tracks_in_view=tuple(nearest), track_distances_m=tuple(nearest.values()),
         )  # fmt: skip
 
     # -- status -------------------------------------------------------------------------------

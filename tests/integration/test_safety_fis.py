@@ -32,8 +32,7 @@ def closest(seq: int, distance: float | None, approach_m_s: float = 0.0) -> Clos
         human_point=(d, 0.0, 0.6), robot_point=(0.0, 0.0, 0.6), distance_m=d, link_index=3,
         cluster_id=1, human_temperature_c=34.0, tracked_point=(d, 0.0, 0.6),
         tracked_velocity=np.array([-approach_m_s, 0.0, 0.0]), tracked_covariance=np.eye(6),
-        robot_point_velocity=np.zeros(3), tracks_in_view=(1,) if present else (),
-        track_distances_m=(d,) if present else (),
+        robot_point_velocity=np.zeros(3),
     )  # fmt: skip
 
 

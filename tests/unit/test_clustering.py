@@ -237,29 +237,6 @@ def test_tracker_retires_a_blob_gone_too_long() -> None:
     assert returned not in (first, tracker.live_ids[0])
 
 
-def test_tracker_names_a_blob_merged_into_another() -> None:
-    rng = np.random.default_rng(8)
-    tracker = ClusterTracker(voxel_m=0.05, gate_m=0.3)
-    body, arm = blob(rng, [0.0, 0.0, 1.0], n=600, spread=0.1), blob(rng, [0.6, 0.0, 1.0], n=150)
-    points, labels = frame(body, arm)
-    body_id, arm_id = ids_by_blob(tracker.update(points, labels), labels, [600, 150])
-    assert tracker.merged == {}
-    # The arm joins the body (a bridge of points between them): one cluster, the body's id.
-    bridge = np.column_stack([np.linspace(0.1, 0.55, 60), np.zeros(60), np.ones(60)])
-    points, labels = frame(body, arm, bridge.astype(np.float32))
-    ids = tracker.update(points, labels)
-    assert ids.tolist() == [body_id]
-    assert tracker.merged == {arm_id: body_id}
-    # A blob that went away is not merged into anything, nor is anything in an empty frame
-    # or one of noise only.
-    tracker.update(*frame(body))
-    assert tracker.merged == {}
-    tracker.update(*frame())
-    assert tracker.merged == {}
-    tracker.update(points, np.full(points.shape[0], -1, dtype=np.int32))
-    assert tracker.merged == {}
-
-
 def test_tracker_ignores_noise_labels() -> None:
     rng = np.random.default_rng(8)
     tracker = ClusterTracker()

@@ -141,30 +141,6 @@ def test_rejects_invalid_field_values():
     for broken in (inside_out, half_a_box):
         with pytest.raises(CodecError, match="region"):
             decode(m.RegionPrediction, _rewrite(encode(prediction), broken))
-    closest = next(s for s in SAMPLES if isinstance(s, m.ClosestPoints))
-
-    def tracks(ids, distances):
-        def rewrite(h):
-            h["v"]["tracks_in_view"], h["v"]["track_distances_m"] = ids, distances
-
-        return rewrite
-
-    def nobody_in_view(h):
-        h["v"]["present"] = False
-
-    for broken, why in (
-        (tracks([1], [1.2]), "cluster_id must be one of tracks_in_view"),
-        (nobody_in_view, "nobody present"),
-        (tracks([1, 3], [1.2]), "one distance per track"),
-        (tracks([3, 3], [0.51, 0.51]), "repeats a track"),
-        (tracks([1, 3], [0.2, 0.51]), "nearer than the closest pair"),
-        (tracks([-1, 3], [1.2, 0.51]), "tracks_in_view"),
-        (tracks([True, 3], [1.2, 0.51]), "tracks_in_view"),
-        (tracks(["1", 3], [1.2, 0.51]), "tracks_in_view"),
-        (tracks(list(range(257)), [1.0] * 257), "tracks_in_view"),
-    ):
-        with pytest.raises(CodecError, match=why):
-            decode(m.ClosestPoints, _rewrite(encode(closest), broken))
 
 
 def test_building_a_message_checks_arrays():

@@ -18,13 +18,12 @@ ROBOT = RobotStatus(stamp_s=10.0, stop_time_s=0.3)
 
 
 def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature=34.0,
-             capture_s=9.98, cluster=-1, in_view=None):  # fmt: skip
+             capture_s=9.98):  # fmt: skip
     # The human on the x axis at `distance` from the robot point at the origin.
     return ClosestMeasurement(
         capture_s=capture_s, present=True, distance_m=distance,
         human_point=np.array([distance, 0.0, 0.0]), human_velocity=np.array(v_h, float),
         robot_point=np.zeros(3), robot_velocity=np.array(v_r, float), temperature_c=temperature,
-        cluster_id=cluster, tracks_in_view=in_view or {},
     )  # fmt: skip
 
 
@@ -99,75 +98,6 @@ def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hol
     assert seen.mode == "fis" and seen.k > 0.0
 
 
-def _hidden_beside_another(monitor):
-    """Cluster 1 slows the robot 0.45 m away with cluster 2 in view 1.2 m away; then 1 is
-    hidden."""
-    near = _closest(distance=0.45, capture_s=9.98, cluster=1, in_view={1: 0.45, 2: 1.2})
-    assert monitor.decide(near, ROBOT, 10.0).k < 1.0
-
-
-def _decide_at(monitor, t, closest):
-    return monitor.decide(closest, RobotStatus(t, 0.3), t + 0.01)
-
-
-def test_somebody_else_in_view_beside_the_hidden_person_does_not_end_the_hold():
-    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
-    _hidden_beside_another(monitor)
-    # Cluster 2, 1.2 m away, is where the hidden person could be after 0.33 s, but it was
-    # in view beside them: it is somebody else, so the hold runs its whole second.
-    other = _lost_frames(
-        monitor,
-        10.0,
-        40,
-        lambda t: _closest(distance=1.2, capture_s=t, cluster=2, in_view={2: 1.2}),
-    )
-    assert other[:31] == [0.0] * 31 and other[31:] == [1.0] * 9  # fmt: skip
-
-
-def test_the_hidden_person_seen_again_within_reach_ends_the_hold_whether_closest_or_not():
-    monitor = SafetyMonitor()
-    _hidden_beside_another(monitor)
-    nobody = _lost_frames(monitor, 10.0, 3, lambda t: ClosestMeasurement(t, present=False))
-    assert nobody == [0.0] * 3
-    # 0.12 s later they could be 0.45 + 2.0 * 0.12 + Z_S = 0.79 m away: cluster 1 at 0.7 m,
-    # behind cluster 2 (now the closest, at 0.6 m), is them.
-    both = _closest(distance=0.6, capture_s=10.1, cluster=2, in_view={1: 0.7, 2: 0.6})
-    decision = _decide_at(monitor, 10.1, both)
-    assert decision.mode == "fis" and decision.k < 1.0
-
-
-def test_their_own_track_beyond_their_reach_does_not_end_the_hold():
-    # The hand near the robot hidden, the rest of the same cluster 1.2 m away: still lost.
-    monitor = SafetyMonitor()
-    _hidden_beside_another(monitor)
-    body = _closest(distance=1.2, capture_s=10.01, cluster=1, in_view={1: 1.2})
-    assert _decide_at(monitor, 10.01, body).reason.startswith("person lost from view 0.45 m")
-
-
-def test_a_new_cluster_within_their_reach_may_be_the_hidden_person_found_again():
-    monitor = SafetyMonitor()
-    _hidden_beside_another(monitor)
-    # Cluster 7 was not in view beside them: perception may have found them under a new id.
-    found = _closest(distance=0.6, capture_s=10.05, cluster=7, in_view={2: 1.2, 7: 0.6})
-    assert _decide_at(monitor, 10.05, found).mode == "fis"
-    # Beyond their reach a new cluster is not them either.
-    monitor = SafetyMonitor()
-    _hidden_beside_another(monitor)
-    far = _closest(distance=2.0, capture_s=10.05, cluster=7, in_view={2: 2.1, 7: 2.0})
-    assert _decide_at(monitor, 10.05, far).mode == "fail_safe"
-
-
-def test_no_track_counts_nearer_than_the_closest_point_nor_without_anybody_present():
-    monitor = SafetyMonitor()
-    _hidden_beside_another(monitor)
-    # A track listed nearer than the closest point is taken at the closest point's distance.
-    forged = _closest(distance=1.2, capture_s=10.01, cluster=2, in_view={1: 0.1, 2: 1.2})
-    assert _decide_at(monitor, 10.01, forged).mode == "fail_safe"
-    # Nobody present: whatever tracks the measurement names, nobody is in view.
-    absent = ClosestMeasurement(10.02, present=False, tracks_in_view={1: 0.45})
-    assert _decide_at(monitor, 10.02, absent).mode == "fail_safe"
-
-
 def test_a_gap_in_the_measurements_counts_as_at_most_the_closest_timeout():
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, closest_timeout_s=0.15))
     monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
@@ -177,101 +107,28 @@ def test_a_gap_in_the_measurements_counts_as_at_most_the_closest_timeout():
     assert _lost_frames(monitor, 12.6, 30) == [0.0] * 7 + [1.0] * 23
 
 
-def test_sparse_measurements_with_somebody_else_in_view_do_not_hold_forever():
+def test_sparse_measurements_without_the_person_do_not_hold_forever():
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, closest_timeout_s=0.15))
-    _hidden_beside_another(monitor)
-    # Every 0.2 s (each fresh when decided), always cluster 2, never the hidden one: each gap
-    # counts 0.15 s, so the hold ends after about 1 / 0.15 measurements.
-    ks = [
-        monitor.decide(
-            _closest(distance=2.5, capture_s=t, cluster=2, in_view={2: 2.5}),
-            RobotStatus(t, 0.3),
-            t + 0.01,
-        ).k
-        for t in 10.0 + 0.2 * np.arange(12)
-    ]
+    monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
+    # Every 0.2 s (each fresh when decided), nobody: each gap counts 0.15 s, so the hold
+    # ends after about 1 / 0.15 measurements instead of starting again at each.
+    ks = [monitor.decide(ClosestMeasurement(t, present=False), RobotStatus(t, 0.3), t + 0.01).k
+          for t in 10.0 + 0.2 * np.arange(12)]  # fmt: skip
     assert ks == [0.0] * 7 + [1.0] * 5
 
 
-def test_somebody_who_came_near_during_a_hold_and_vanished_holds_the_robot_in_turn():
-    # A slows the robot at 0.5 m with B 2.0 m away; A is hidden while B walks up to 0.7 m;
-    # then nobody is measured. A's hold runs out at 1 s; B's, from when B vanished, later.
-    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
-    start = _closest(distance=0.5, capture_s=0.0, cluster=1, in_view={1: 0.5, 2: 2.0})
-    assert monitor.decide(start, RobotStatus(0.0, 0.3), 0.01).k < 1.0
-    ks = []
-    for i in range(1, 90):
-        t = i / 30
-        if t < 0.8:
-            b = max(0.7, 2.0 - 1.7 * t)
-            closest = _closest(distance=b, capture_s=t, cluster=2, in_view={2: b})
-        else:
-            closest = ClosestMeasurement(t, present=False)
-        ks.append(monitor.decide(closest, RobotStatus(t, 0.3), t + 0.01).k)
-    held_until = max(i for i, k in enumerate(ks, start=1) if k == 0.0) / 30
-    assert all(k == 0.0 for k in ks[: round(1.8 * 30) - 1]), "held while B may be near"
-    assert 1.8 <= held_until <= 1.85
-
-
-def _ks(frames, config=None):
-    """k of each measurement in `frames` (functions of t), 30 Hz from t = 0."""
-    monitor = SafetyMonitor(config or MonitorConfig())
-    return [monitor.decide(f(i / 30), RobotStatus(i / 30, 0.3), i / 30 + 0.01).k
-            for i, f in enumerate(frames)]  # fmt: skip
-
-
-def _at(distance, cluster, in_view, v_h=(0.0, 0.0, 0.0)):
-    return lambda t: _closest(distance=distance, capture_s=t, cluster=cluster, in_view=in_view,
-                              v_h=v_h)  # fmt: skip
-
-
-def test_a_new_track_receding_faster_than_a_person_can_is_not_them_for_long():
-    # A hidden 0.5 m away; a new track 9 recedes at 4.5 m/s: within A's reach only if Z_S
-    # were added again at every frame.
-    frames = [_at(0.5, 1, {1: 0.5}), _at(0.6, 9, {9: 0.6}), _at(0.75, 9, {9: 0.75}),
-              _at(0.9, 9, {9: 0.9})]  # fmt: skip
-    assert _ks(frames)[2:] == [0.0, 0.0]
-
-
-def test_one_track_is_one_person():
-    # B, then A beside B, slow the robot; both vanish and one new track appears and recedes.
-    frames = [_at(0.6, 2, {2: 0.6}), _at(0.5, 1, {1: 0.5, 2: 0.6}), _at(0.6, 5, {5: 0.6}),
-              _at(0.7, 5, {5: 0.7}), _at(0.85, 5, {5: 0.85})]  # fmt: skip
-    assert _ks(frames)[2:] == [0.0] * 3
-
-
-def test_a_person_in_view_keeps_their_sighting_while_somebody_else_is_clear():
-    # A, approaching at 1.5 m/s, slows the robot 0.8 m away; then B, standing, is the closest
-    # and clear (S of a still person: 0.40 m) with A just behind, whose own S is larger; then
-    # A is hidden.
-    frames = [_at(0.8, 1, {1: 0.8}, v_h=(-1.5, 0.0, 0.0)), _at(0.82, 2, {1: 0.85, 2: 0.82}),
-              _at(0.82, 2, {2: 0.82})]  # fmt: skip
-    ks = _ks(frames)
-    assert ks[0] < 1.0 and ks[1:] == [1.0, 0.0]
-
-
-def test_a_measurement_that_stopped_the_robot_as_invalid_sights_whoever_it_shows():
-    bad = _at(0.3, 1, {1: 0.3}, v_h=(math.nan, 0.0, 0.0))
-    frames = [bad] * 3 + [lambda t: ClosestMeasurement(t, present=False)] * 2
-    assert _ks(frames) == [0.0] * 5
-
-
-def test_the_closest_track_counts_even_when_the_list_of_tracks_leaves_it_out():
-    # Cluster 1 is measured but the tracks in view name 3 and 2: a person standing in view is
-    # slowed for, not held as lost, however often the same measurement is decided.
+def test_a_person_stopped_on_as_invalid_input_is_held_for_when_they_vanish():
     monitor = SafetyMonitor()
-    standing = _closest(distance=0.45, capture_s=0.0, cluster=1, in_view={3: 0.45, 2: 1.2})
-    for i in range(10):
-        decision = monitor.decide(standing, RobotStatus(0.001 * i, 0.3), 0.001 * i + 0.001)
-        assert decision.mode == "fis" and 0.0 <= decision.k < 1.0
-    assert len(monitor._hold.sightings) == 1
+    bad = _closest(distance=0.3, capture_s=9.98, v_h=(math.nan, 0.0, 0.0))
+    assert monitor.decide(bad, ROBOT, 10.0).reason.startswith("invalid input")
+    gone = monitor.decide(ClosestMeasurement(9.99, present=False), ROBOT, 10.0)
+    assert gone.reason.startswith("person lost from view 0.30 m")
 
 
-def test_the_hold_reason_names_the_nearest_person_lost():
-    monitor = SafetyMonitor()
-    _hidden_beside_another(monitor)
-    decision = monitor.decide(ClosestMeasurement(9.99, present=False), ROBOT, 10.0)
-    assert decision.reason == "person lost from view 0.45 m from the robot 0.01 s ago"
+@pytest.mark.parametrize("hold_s", [math.nan, math.inf, -1.0])
+def test_the_hold_must_be_finite(hold_s):
+    with pytest.raises(ValueError, match="lost_person_hold_s"):
+        MonitorConfig(lost_person_hold_s=hold_s)
 
 
 def test_the_lost_person_hold_reason_names_where_the_person_was():

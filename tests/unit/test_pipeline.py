@@ -5,7 +5,7 @@ import pytest
 
 from common.robot_model import sia5d
 from services.robot_bridge.trajectory import default_sia5d_task
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, nearest_tracks
+from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
@@ -60,8 +60,6 @@ def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
         # The measured distance is within a few cm of the simulator's true one.
         assert abs(result.closest.distance_m - frames.truth.min_distance_m) < 0.06
         ids.add(result.closest_cluster_id)
-        assert result.closest_cluster_id in result.tracks_in_view
-        assert min(result.tracks_in_view.values()) == max(0.0, result.closest.distance_m)
     assert len(ids) == 1, "the worker keeps one cluster id"
     assert result.tracked is not None and not result.tracked.restarted
     assert set(result.stage_ms) >= {"foreground", "self_filter", "clustering", "closest", "kalman"}
@@ -85,12 +83,10 @@ def test_a_cluster_shown_not_a_person_counts_only_within_the_decoy_guard(setup, 
     later = pipeline.process(frames.depth_mm, spheres, links, 10.0 + 5 / 30)
     labels = {c.cluster_id: c.label for c in later.clusters}
     assert labels[owner.cluster_id] == "not_person"
-    if guard_m == 0.0:  # shown not a person: it no longer counts, nor is it in view
+    if guard_m == 0.0:  # shown not a person: it no longer counts
         assert later.closest is None or later.closest_cluster_id != owner.cluster_id
-        assert owner.cluster_id not in later.tracks_in_view
     else:  # within the guard it counts whatever the detector said
         assert later.closest_cluster_id == owner.cluster_id
-        assert owner.cluster_id in later.tracks_in_view
 
 
 def test_a_tool_in_hand_is_cold_and_the_skin_warm(setup):
@@ -220,9 +216,3 @@ def test_the_tracked_velocity_follows_the_reaching_hand(setup):
     # 0.22 and 0.55: the constant-velocity model with the paper's Q lags the hand's
     # accelerations, and the closest point slides over the hand's surface).
     assert np.median(errors) < 0.25 and np.percentile(errors, 90) < 0.6, summary
-
-
-def test_at_most_so_many_tracks_are_sent_the_nearest_with_the_closest_first():
-    tracks = {7: 0.5, 3: 0.5, 1: 2.0, 9: 1.0}
-    assert nearest_tracks(tracks, closest_id=7, limit=2) == {7: 0.5, 3: 0.5}
-    assert list(nearest_tracks(tracks, closest_id=7, limit=10)) == [7, 3, 9, 1]

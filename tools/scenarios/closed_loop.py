@@ -168,7 +168,6 @@ class ClosedLoop:
         return ClosestMeasurement(
             capture_s, True, max(0.0, pair.distance_m), tracked.position, tracked.velocity,
             pair.robot_point, v_robot, perception.closest_temperature_c,
-            perception.closest_cluster_id, perception.tracks_in_view,
         )  # fmt: skip
 
     def advance(self, t0: float, t1: float) -> None:
