@@ -85,9 +85,13 @@ class OverrideArbiter:
         entry.measurement_expires_at = now_s + (capture_ns + valid_ns - now_stamp_ns) / 1e9
         return Verdict(True, reason)
 
-    def _fresh(self, now_s: float) -> list[_Source]:
+    def _fresh_by_name(self, now_s: float) -> dict[str, _Source]:
         # A snapshot: the status thread reads while the control thread may add a source.
-        return [s for s in tuple(self._sources.values()) if not s.watchdog.expired(now_s)]
+        items = tuple(self._sources.items())
+        return {name: s for name, s in items if not s.watchdog.expired(now_s)}
+
+    def _fresh(self, now_s: float) -> list[_Source]:
+        return list(self._fresh_by_name(now_s).values())
 
     def k_watchdog(self, now_s: float) -> float:
         return 1.0 if self._fresh(now_s) else 0.0
@@ -110,10 +114,8 @@ class OverrideArbiter:
     def source_in_force(self, now_s: float) -> str | None:
         """The source whose override is in force: the fresh one with the least k (of those,
         the one fed last); None when none is fresh."""
-        fresh = [(n, s) for n, s in tuple(self._sources.items()) if not s.watchdog.expired(now_s)]
-        if not fresh:
-            return None
-        return min(fresh, key=lambda item: (item[1].k_at(now_s), -item[1].fed_at))[0]
+        fresh = self._fresh_by_name(now_s)
+        return min(fresh, key=lambda n: (fresh[n].k_at(now_s), -fresh[n].fed_at), default=None)
 
     def source_stamp_ns(self, now_s: float) -> int | None:
         """Capture stamp behind the override in force."""
