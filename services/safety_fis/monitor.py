@@ -17,7 +17,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
   a person lost from view within nu*S of the robot (nobody measured, or only something
   further than they could have gone) for less than `lost_person_hold_s` of valid
-  measurements. The reason says which.
+  measurements, unless someone is seen at least as near as they could have come. The
+  reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -229,17 +230,21 @@ class SafetyMonitor:
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:
         """Why the robot is held for a person last seen within nu*S, or None.
 
-        The measurement cannot be that person when it has nobody, or its closest point is
-        further than they could have gone since (2.0 m/s, plus Z_S): another cluster far
-        away, while the near one is hidden. The hold ends after `lost_person_hold_s` of
-        such valid measurements, or when one could be the person again.
+        The person is lost when a measurement cannot be them: it has nobody, or its closest
+        point is further than they could have gone since (2.0 m/s, plus Z_S), another
+        cluster far away while the near one is hidden. Once lost, only a closest point at
+        least as near as they could have come since (2.0 m/s towards the robot, plus Z_S)
+        ends the hold early: anyone further could be someone else while they are still
+        hidden, nearer than that. Otherwise the hold ends after `lost_person_hold_s` of
+        valid measurements.
         """
         if self._near is None or (closest.present and not math.isfinite(closest.distance_m)):
             return None  # an invalid distance is stopped (and not counted) as invalid input
         seen_s, distance = self._near
         params = self.config.separation
-        reach = distance + params.human_speed_near * max(closest.capture_s - seen_s, 0.0)
-        if closest.present and closest.distance_m <= reach + params.z_s:
+        travel = params.human_speed_near * max(closest.capture_s - seen_s, 0.0)
+        bound = distance + travel if self._lost_since is None else max(distance - travel, 0.0)
+        if closest.present and closest.distance_m <= bound + params.z_s:
             self._lost_since = None
             return None
         # The hold counts measurements, not time: a gap in them (perception silent, the robot

@@ -58,6 +58,15 @@ def test_a_worker_the_detector_misses_again_and_again_is_still_a_person():
     assert result.min_true_distance_moving_m > 0.1
 
 
+def test_stop_time_on_a_fail_safe_override_is_told_apart():
+    """Seed 1, constant S: a decoy 0.95 m from the robot counts as a person until the
+    detector's verdict at 1.0 s; nobody else is in view then, so the lost-person hold keeps
+    the robot stopped for its 1 s, and after it the worker is within S."""
+    result = run_scenario(1, "constant", ScenarioConfig(duration_s=2.5))
+    assert result.stop_time_s == pytest.approx(2.5)
+    assert result.stop_fail_safe_s == pytest.approx(1.0, abs=0.1)
+
+
 def test_the_ideal_bound_stops_on_the_true_distance_against_the_floor_of_s():
     params = SeparationParameters()
     floor = params.static_margin  # S with alpha = 0
@@ -77,20 +86,23 @@ def test_the_ideal_bound_runs_a_scenario_without_perception():
     assert np.allclose(separation[np.isfinite(separation)], SeparationParameters().static_margin)
 
 
-def _result(mode, stop_s, cycles):
+def _result(mode, stop_s, cycles, fail_safe_s=0.0):
     return ScenarioResult(
         seed=1, mode=mode, duration_s=16.0, min_margin_m=0.1, max_override_age_s=0.05,
         min_frame_margin_m=0.1, separation_violations=0, min_true_distance_moving_m=0.3,
         contacts=0, stop_time_s=stop_s, reduced_time_s=1.0, cycles=cycles,
-        worker_present_s=15.0, series=Series(),
+        worker_present_s=15.0, series=Series(), stop_fail_safe_s=fail_safe_s,
     )  # fmt: skip
 
 
 def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path):
-    results = [_result("fis", 6.0, 1.0), _result("constant", 12.0, 0.5),
+    results = [_result("fis", 6.0, 1.0, 1.0), _result("constant", 12.0, 0.5, 4.0),
                _result("ideal", 3.0, 1.6)]  # fmt: skip
     summary = summarise(results, ScenarioConfig())
+    assert summary["modes"]["constant"]["mean_stop_fail_safe_s"] == 4.0
     assert summary["fis_vs_constant"]["stop_time_reduction"] == pytest.approx(0.5)
+    # On d <= S alone: 5 s against 8 s.
+    assert summary["fis_vs_constant"]["stop_time_reduction_on_separation"] == pytest.approx(0.375)
     assert not summary["fis_vs_constant"]["stop_time_goal_met"]
     assert summary["ideal_vs_constant"]["stop_time_reduction"] == pytest.approx(0.75)
     assert summary["ideal_vs_constant"]["stop_time_goal_met"]
@@ -139,6 +151,7 @@ def test_journaled_runs_of_other_code_are_run_again_and_compared(tmp_path):
     for entry in entries:
         entry["code"] = "0123456789abcdef"
     entries[1]["result"]["stop_time_s"] += 0.1
+    del entries[0]["result"]["stop_fail_safe_s"]  # journaled before it was measured
     journal.path.write_text("".join(json.dumps(e) + "\n" for e in entries))
     assert journal.done() == {}, "other code: not taken up"
     runs = {r.seed: r for r in reproduce(journal, 5)}

@@ -93,9 +93,21 @@ def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hol
     # Another cluster 2.5 m away: the person 0.6 m away cannot have got there in 1/30 s.
     far = _lost_frames(monitor, 10.0, 5, lambda t: _closest(distance=2.5, capture_s=t))
     assert far == [0.0] * 5
-    # A closest point they could have reached is the person again: an ordinary decision.
-    seen = monitor.decide(_closest(distance=0.9, capture_s=10.2), RobotStatus(10.2, 0.3), 10.21)
-    assert seen.mode == "fis" and seen.k > 0.0
+    # Someone at least as near as the person could have come (0.6 m - 2.0 m/s * 0.12 s,
+    # plus Z_S) covers them: an ordinary decision.
+    seen = monitor.decide(_closest(distance=0.45, capture_s=10.1), RobotStatus(10.1, 0.3), 10.11)
+    assert seen.mode == "fis" and seen.terms is not None
+
+
+def test_someone_in_view_who_could_be_the_hidden_person_does_not_end_the_hold_early():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    monitor.decide(_closest(distance=0.45, capture_s=9.98), ROBOT, 10.0)
+    # A cluster 1.2 m away: the person could have walked there after 0.33 s, or still be
+    # hidden 0.45 m away; nobody nearer than they could have come is seen, so the whole
+    # hold runs, not 0.33 s of it.
+    ks = _lost_frames(monitor, 10.0, 34, lambda t: _closest(distance=1.2, capture_s=t))
+    assert ks[:31] == [0.0] * 31
+    assert ks[31] > 0.0
 
 
 def test_a_gap_in_the_measurements_counts_as_at_most_the_closest_timeout():

@@ -105,6 +105,9 @@ class ScenarioResult:
     cycles: float  # task cycles done (fractional)
     worker_present_s: float
     series: Series
+    # Of the stop time, that on a fail-safe override (a person lost from view, an input
+    # stale or invalid) rather than on d <= S. NaN: journaled before it was measured.
+    stop_fail_safe_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,7 @@ class _Pending:
     seq: int
     k: float
     margin_m: float  # d - S of the decision (inf without a person)
+    fail_safe: bool
 
 
 class ClosedLoop:
@@ -201,7 +205,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
     series = Series()
     frame_dt = 1.0 / config.frame_rate_hz
     frame_margins, true_moving = [], []
-    stop_s = reduced_s = present_s = 0.0
+    stop_s = fail_safe_s = reduced_s = present_s = 0.0
     contacts = 0
     for i in range(round(config.duration_s / frame_dt)):
         t = i * frame_dt
@@ -222,7 +226,8 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
                                            RobotStatus(t, config.stop_time_s), t)  # fmt: skip
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
-        loop.pending.append(_Pending(t + config.latency_s, t, loop.seq, decision.k, margin))
+        loop.pending.append(_Pending(t + config.latency_s, t, loop.seq, decision.k, margin,
+                                     decision.mode == "fail_safe"))  # fmt: skip
         applied = loop.governor.applied
         moving = applied > 0.0 and float(np.linalg.norm(q_dot)) > 1e-6
         if moving:
@@ -232,6 +237,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
             contacts += truth <= 0.0
         if applied == 0.0:
             stop_s += frame_dt
+            fail_safe_s += frame_dt if loop.in_force and loop.in_force.fail_safe else 0.0
         elif applied < 1.0:
             reduced_s += frame_dt
         present_s += frame_dt if frames.truth.worker_present else 0.0
@@ -255,6 +261,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         min_true_distance_moving_m=min(true_moving, default=math.inf), contacts=int(contacts),
         stop_time_s=stop_s, reduced_time_s=reduced_s,
         cycles=loop.controller.tau / task.period, worker_present_s=present_s, series=series,
+        stop_fail_safe_s=fail_safe_s,
     )  # fmt: skip
 
 

@@ -175,6 +175,7 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "max_override_age_s": max(r.max_override_age_s for r in runs),
             "min_true_distance_moving_m": min(r.min_true_distance_moving_m for r in runs),
             "mean_stop_time_s": float(np.mean([r.stop_time_s for r in runs])),
+            "mean_stop_fail_safe_s": float(np.mean([r.stop_fail_safe_s for r in runs])),
             "mean_reduced_time_s": float(np.mean([r.reduced_time_s for r in runs])),
             "mean_cycles": cycles,
             "cycle_time_ratio": free_cycles / cycles if cycles > 0 else math.inf,
@@ -232,15 +233,30 @@ def _extremes(entries: dict) -> list[tuple[int, str]]:
 
 def _differences(old: ScenarioResult, new: ScenarioResult) -> dict[str, tuple[float, float]]:
     before, after = _metrics(old), _metrics(new)
-    return {k: (before[k], after[k]) for k in before if before[k] != after[k]}
+    return {k: (before[k], after[k]) for k in before
+            if before[k] != after[k] and not _not_journaled(before[k])}  # fmt: skip
+
+
+def _not_journaled(value) -> bool:
+    """A metric added after the journal was written (NaN), which there is nothing to compare to."""
+    return isinstance(value, float) and math.isnan(value)
+
+
+def _reduction(modes: dict, mode: str, stop_time: Callable[[dict], float]) -> float:
+    baseline = stop_time(modes["constant"])
+    return 1.0 - stop_time(modes[mode]) / baseline if baseline > 0 else 0.0
 
 
 def _versus_constant(modes: dict, mode: str) -> dict:
-    baseline = modes["constant"]["mean_stop_time_s"]
-    reduction = 1.0 - modes[mode]["mean_stop_time_s"] / baseline if baseline > 0 else 0.0
+    reduction = _reduction(modes, mode, lambda m: m["mean_stop_time_s"])
     ratio = modes[mode]["cycle_time_ratio"]
     return {
         "stop_time_reduction": reduction,
+        # The same without the fail-safe stops (people lost from view, stale or invalid
+        # input), which the constant mode's wider nu*S holds more of: S against S alone.
+        "stop_time_reduction_on_separation": _reduction(
+            modes, mode, lambda m: m["mean_stop_time_s"] - m["mean_stop_fail_safe_s"]
+        ),
         "goal_stop_time_reduction": GOAL_STOP_REDUCTION,
         "stop_time_goal_met": reduction >= GOAL_STOP_REDUCTION,
         f"{mode}_cycle_time_ratio": ratio,
@@ -291,14 +307,15 @@ def _markdown(summary: dict) -> str:
         f"{summary['cycles_without_person']:.2f} task cycles in that time.",
         "",
         "| mode | runs | violations | contacts | min d-S m | min true distance moving m "
-        "| stop s | reduced s | cycles | cycle time ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| stop s | of it fail-safe s | reduced s | cycles | cycle time ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for mode, m in summary["modes"].items():
         lines.append(
             f"| {mode} | {m['runs']} | {m['separation_violations']} | {m['contacts']} | "
             f"{m['min_margin_m']:.3f} | {m['min_true_distance_moving_m']:.3f} | "
-            f"{m['mean_stop_time_s']:.2f} | {m['mean_reduced_time_s']:.2f} | "
+            f"{m['mean_stop_time_s']:.2f} | {m['mean_stop_fail_safe_s']:.2f} | "
+            f"{m['mean_reduced_time_s']:.2f} | "
             f"{m['mean_cycles']:.2f} | {m['cycle_time_ratio']:.2f} |"
         )
     versus = summary.get("fis_vs_constant")
@@ -309,7 +326,10 @@ def _markdown(summary: dict) -> str:
             f"lower (goal {100 * GOAL_STOP_REDUCTION:.0f} %: "
             f"{'met' if versus['stop_time_goal_met'] else 'NOT met'}). Cycle time with the FIS "
             f"{versus['fis_cycle_time_ratio']:.2f}x the cycle with nobody present (goal "
-            f"{GOAL_CYCLE_RATIO}x: {'met' if versus['cycle_time_goal_met'] else 'NOT met'}).",
+            f"{GOAL_CYCLE_RATIO}x: {'met' if versus['cycle_time_goal_met'] else 'NOT met'}). "
+            f"Leaving the fail-safe stops out (people lost from view, stale or invalid "
+            f"input), the stop time on d <= S alone is "
+            f"{100 * versus['stop_time_reduction_on_separation']:.1f} % lower.",
         ]
     ideal = summary.get("ideal_vs_constant")
     if ideal:
