@@ -231,19 +231,26 @@ class SafetyMonitor:
         """Why the robot is held for a person last seen within nu*S, or None.
 
         The person is lost when a measurement cannot be them: it has nobody, or its closest
-        point is further than they could have gone since (2.0 m/s, plus Z_S), another
-        cluster far away while the near one is hidden. Once lost, only a closest point at
-        least as near as they could have come since (2.0 m/s towards the robot, plus Z_S)
-        ends the hold early: anyone further could be someone else while they are still
-        hidden, nearer than that. Otherwise the hold ends after `lost_person_hold_s` of
-        valid measurements.
+        point is further than they could have gone since (2.0 m/s for at most the
+        closest-point timeout, plus Z_S), another cluster far away while the near one is
+        hidden. Once lost, only a closest point at least as near as they could have come
+        since (2.0 m/s towards the robot, plus Z_S) ends the hold early: anyone further
+        could be someone else while they are still hidden, nearer than that. Otherwise the
+        hold ends after `lost_person_hold_s` of valid measurements.
         """
         if self._near is None or (closest.present and not math.isfinite(closest.distance_m)):
             return None  # an invalid distance is stopped (and not counted) as invalid input
         seen_s, distance = self._near
         params = self.config.separation
-        travel = params.human_speed_near * max(closest.capture_s - seen_s, 0.0)
-        bound = distance + travel if self._lost_since is None else max(distance - travel, 0.0)
+        elapsed = max(closest.capture_s - seen_s, 0.0)
+        if self._lost_since is None:
+            # Unseen for longer than the timeout (the robot stopped on stale or invalid input
+            # meanwhile), they could be anywhere by now; a far cluster still cannot vouch
+            # for them, so their reach stops growing there.
+            reach = params.human_speed_near * min(elapsed, self.config.closest_timeout_s)
+            bound = distance + reach
+        else:
+            bound = max(distance - params.human_speed_near * elapsed, 0.0)
         if closest.present and closest.distance_m <= bound + params.z_s:
             self._lost_since = None
             return None

@@ -110,6 +110,24 @@ def test_someone_in_view_who_could_be_the_hidden_person_does_not_end_the_hold_ea
     assert ks[31] > 0.0
 
 
+@pytest.mark.parametrize("gap", ["no measurement", "invalid distance", "stale robot state"])
+def test_a_cluster_seen_after_a_gap_without_the_person_does_not_vouch_for_them(gap):
+    """0.45 m, then 0.34 s without a valid look at them, then a cluster at 1.2 m: within
+    2.0 m/s of where they were, but after a gap anyone could be, so they are lost."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, closest_timeout_s=0.15))
+    monitor.decide(_closest(distance=0.45, capture_s=9.98), ROBOT, 10.0)
+    for i in range(1, 11):
+        t = 10.0 + i / 30
+        if gap == "invalid distance":
+            monitor.decide(_closest(distance=math.nan, capture_s=t), RobotStatus(t, 0.3), t)
+        elif gap == "stale robot state":
+            stale = monitor.decide(_closest(distance=1.2, capture_s=t), RobotStatus(9.9, 0.3), t)
+            assert stale.reason.startswith("robot state")
+    after = monitor.decide(_closest(distance=1.2, capture_s=10.34), RobotStatus(10.34, 0.3),
+                           10.35)  # fmt: skip
+    assert after.k == 0.0 and after.reason.startswith("person lost from view 0.45 m")
+
+
 def test_a_gap_in_the_measurements_counts_as_at_most_the_closest_timeout():
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, closest_timeout_s=0.15))
     monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
