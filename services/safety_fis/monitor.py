@@ -17,8 +17,7 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
   a person lost from view within nu*S of the robot (nobody measured, or only something
   further than they could have gone) for less than `lost_person_hold_s` of valid
-  measurements, unless someone is seen at least as near as they could have come. The
-  reason says which.
+  measurements. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -233,27 +232,22 @@ class SafetyMonitor:
         The person is lost when a measurement cannot be them: it has nobody, or its closest
         point is further than they could have gone since (2.0 m/s for at most the
         closest-point timeout, plus Z_S), another cluster far away while the near one is
-        hidden. Once lost, only a closest point at least as near as they could have come
-        since (2.0 m/s towards the robot, plus Z_S) ends the hold early: anyone further
-        could be someone else while they are still hidden, nearer than that. Otherwise the
-        hold ends after `lost_person_hold_s` of valid measurements.
+        hidden. Once they are lost, the hold runs for `lost_person_hold_s` of measurements
+        whoever is seen meanwhile: anyone in view could be someone else while they are
+        still hidden, nearer, and coming at up to 2.0 m/s, which no sighting's own S covers.
         """
         if self._near is None or (closest.present and not math.isfinite(closest.distance_m)):
             return None  # an invalid distance is stopped (and not counted) as invalid input
         seen_s, distance = self._near
-        params = self.config.separation
-        elapsed = max(closest.capture_s - seen_s, 0.0)
         if self._lost_since is None:
+            params = self.config.separation
             # Unseen for longer than the timeout (the robot stopped on stale or invalid input
             # meanwhile), they could be anywhere by now; a far cluster still cannot vouch
             # for them, so their reach stops growing there.
-            reach = params.human_speed_near * min(elapsed, self.config.closest_timeout_s)
-            bound = distance + reach
-        else:
-            bound = max(distance - params.human_speed_near * elapsed, 0.0)
-        if closest.present and closest.distance_m <= bound + params.z_s:
-            self._lost_since = None
-            return None
+            elapsed = min(max(closest.capture_s - seen_s, 0.0), self.config.closest_timeout_s)
+            reach = distance + params.human_speed_near * elapsed + params.z_s
+            if closest.present and closest.distance_m <= reach:
+                return None
         # The hold counts measurements, not time: a gap in them (perception silent, the robot
         # stopped on the stale input meanwhile) counts as at most the closest-point timeout,
         # so the hold needs measurements to end, and yet always ends.

@@ -93,10 +93,19 @@ def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hol
     # Another cluster 2.5 m away: the person 0.6 m away cannot have got there in 1/30 s.
     far = _lost_frames(monitor, 10.0, 5, lambda t: _closest(distance=2.5, capture_s=t))
     assert far == [0.0] * 5
-    # Someone at least as near as the person could have come (0.6 m - 2.0 m/s * 0.12 s,
-    # plus Z_S) covers them: an ordinary decision.
-    seen = monitor.decide(_closest(distance=0.45, capture_s=10.1), RobotStatus(10.1, 0.3), 10.11)
-    assert seen.mode == "fis" and seen.terms is not None
+
+
+def test_someone_nearer_seen_while_the_person_is_lost_does_not_end_the_hold():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    coming = _closest(distance=0.6, v_h=(-2.0, 0.0, 0.0), capture_s=9.98)
+    assert monitor.decide(coming, ROBOT, 10.0).k == 0.0
+    # Gone for two frames, then someone standing 0.5 m away: as near as the person could
+    # have come, but their own S (standing still) does not cover a hidden person still
+    # coming at 2.0 m/s.
+    ks = _lost_frames(monitor, 10.0, 34, lambda t: ClosestMeasurement(t, present=False)
+                      if t < 10.05 else _closest(distance=0.5, capture_s=t))  # fmt: skip
+    assert ks[:31] == [0.0] * 31
+    assert ks[31] > 0.0
 
 
 def test_someone_in_view_who_could_be_the_hidden_person_does_not_end_the_hold_early():
