@@ -112,8 +112,7 @@ def test_someone_in_view_who_could_be_the_hidden_person_does_not_end_the_hold_ea
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
     monitor.decide(_closest(distance=0.45, capture_s=9.98), ROBOT, 10.0)
     # A cluster 1.2 m away: the person could have walked there after 0.33 s, or still be
-    # hidden 0.45 m away; nobody nearer than they could have come is seen, so the whole
-    # hold runs, not 0.33 s of it.
+    # hidden 0.45 m away, so the whole hold runs, not 0.33 s of it.
     ks = _lost_frames(monitor, 10.0, 34, lambda t: _closest(distance=1.2, capture_s=t))
     assert ks[:31] == [0.0] * 31
     assert ks[31] > 0.0
