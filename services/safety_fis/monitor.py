@@ -16,8 +16,8 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
   (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
   a person lost from view within nu*S of the robot (nobody measured, or only something
-  further than they could have gone) for less than `lost_person_hold_s` of valid
-  measurements. The reason says which.
+  further than they could have gone), then for `lost_person_hold_s` of valid measurements
+  whoever is seen meanwhile. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -73,8 +73,8 @@ class MonitorConfig:
     latency_window: int = 500
     prediction_timeout_s: float = 0.3
     # A person lost from view while within nu*S (slowing or stopped) holds the robot stopped
-    # for this long of valid measurements without them: a worker does not vanish beside the
-    # robot, perception lost them.
+    # for this long of valid measurements, whoever is seen meanwhile: a worker does not
+    # vanish beside the robot, perception lost them.
     lost_person_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -248,14 +248,14 @@ class SafetyMonitor:
             reach = distance + params.human_speed_near * elapsed + params.z_s
             if closest.present and closest.distance_m <= reach:
                 return None
-        # The hold counts measurements, not time: a gap in them (perception silent, the robot
-        # stopped on the stale input meanwhile) counts as at most the closest-point timeout,
-        # so the hold needs measurements to end, and yet always ends.
-        gap = closest.capture_s - self._last_lost_capture
-        if self._lost_since is None:
             self._lost_since = closest.capture_s
-        elif gap > self.config.closest_timeout_s:
-            self._lost_since += gap - self.config.closest_timeout_s
+        else:
+            # The hold counts measurements, not time: a gap in them (perception silent, the
+            # robot stopped on the stale input meanwhile) counts as at most the closest-point
+            # timeout, so the hold needs measurements to end, and yet always ends.
+            gap = closest.capture_s - self._last_lost_capture
+            if gap > self.config.closest_timeout_s:
+                self._lost_since += gap - self.config.closest_timeout_s
         self._last_lost_capture = max(self._last_lost_capture, closest.capture_s)
         if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
             self._near = self._lost_since = None

@@ -2,7 +2,9 @@
 
 Consumes a thermal frame, the depth frame of the camera it is mounted with, and the clusters
 of the same frame set (id -> points); runs the person detector on the fused RGB-MA image and
-records, per cluster, the share of its points inside a person box in the `VerdictBook`.
+records, per cluster, the share of its points inside the boxes it is confident of and inside
+any box it drew however doubtful (a doubted box keeps a cluster from being turned down) in
+the `VerdictBook`.
 `PersonCheckWorker` does this in its own thread on the newest job only, at whatever rate the
 detector sustains, so the frame loop never waits for it.
 """
@@ -50,6 +52,7 @@ class PersonCheck:
         thermal_camera: Pinhole,
         verdicts: VerdictBook,
         score_threshold: float = 0.5,
+        doubt_threshold: float = 0.1,
     ) -> None:
         torch.set_num_threads(1)
         self._model = person_detector(in_channels=2, weights=weights)
@@ -57,20 +60,24 @@ class PersonCheck:
         self._thermal_camera = thermal_camera
         self._verdicts = verdicts
         self._score_threshold = score_threshold
+        self._doubt_threshold = doubt_threshold
 
     def boxes(self, temperature_c: NDArray, depth_mm: NDArray) -> list[PersonBox]:
+        """Every box scoring at least the doubt threshold, bounded in depth."""
         depth_m = register_depth_to_thermal(depth_mm, self._depth_camera, self._thermal_camera)
         fused = rgb_ma(temperature_c, depth_m)
         channels = np.stack([fused[..., 0], fused[..., 1]]).astype(np.float32) / 255.0
         with torch.no_grad():
             outputs = self._model(torch.from_numpy(channels)[None])
-        return with_depth_extent(decode(outputs, self._score_threshold)[0], depth_m)
+        return with_depth_extent(decode(outputs, self._doubt_threshold)[0], depth_m)
 
     def run(self, job: CheckJob) -> list[PersonBox]:
         boxes = self.boxes(job.temperature_c, job.depth_mm)
+        confident = [box for box in boxes if box.score >= self._score_threshold]
         for cluster_id, points in job.clusters.items():
-            fraction = fraction_in_person_boxes(points, boxes, self._thermal_camera)
-            self._verdicts.record(cluster_id, fraction, job.time_s, len(points))
+            fraction = fraction_in_person_boxes(points, confident, self._thermal_camera)
+            doubted = fraction_in_person_boxes(points, boxes, self._thermal_camera)
+            self._verdicts.record(cluster_id, fraction, job.time_s, len(points), doubted)
         return boxes
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,9 +96,12 @@ class VerdictBook:
     makes a person at once, but "not_person" takes `confirmations` checks in a row outside
     every box, so a single missed detection never hides a worker, and a cluster once found a
     person is never demoted while it is tracked (a worker bent over the table beside the
-    robot can go undetected for several checks running); and a cluster that has
-    grown since its check (something joined it: a worker stepping up to the mannequin) is
-    unverified again, whatever its old verdict.
+    robot can go undetected for several checks running); a check that finds the cluster in
+    a box the detector drew but doubted (scored below its confidence) is no miss, and ends a
+    "not_person" verdict: the detector's doubt is not evidence that nobody is there
+    (closed-loop seed 140: a worker it scored 0.2-0.47 for seconds running was turned down);
+    and a cluster that has grown since its check (something joined it: a worker stepping up
+    to the mannequin) is unverified again, whatever its old verdict.
     """
 
     def __init__(
@@ -121,24 +124,35 @@ class VerdictBook:
         self._lock = threading.Lock()
 
     def record(
-        self, cluster_id: int, fraction: float | None, time_s: float, points: int = 0
+        self,
+        cluster_id: int,
+        fraction: float | None,
+        time_s: float,
+        points: int = 0,
+        fraction_doubted: float | None = None,
     ) -> None:
-        """A detector result for a cluster of `points` points; one the camera did not see
+        """A detector result for a cluster of `points` points: `fraction` of them in boxes
+        the detector is confident of, `fraction_doubted` in any box it drew, however low
+        its score (None: only the confident ones were drawn). One the camera did not see
         gets none."""
         if fraction is None:
             return
+        doubted = fraction if fraction_doubted is None else max(fraction, fraction_doubted)
         with self._lock:
             previous = self._verdicts.get(cluster_id)
-            misses = 0
-            if fraction < self._threshold:
-                misses = previous.misses + 1 if previous is not None else 1
             # A person stays one while tracked: misses never make a worker a decoy.
             was_person = previous is not None and previous.label == "person"
-            label: Label = "person"
-            if misses >= self.confirmations and not was_person:
-                label = "not_person"
-            elif misses > 0 and not was_person:  # not yet confirmed: it stays what it was
-                label = previous.label if previous is not None else "unverified"
+            misses, label = 0, cast(Label, "person")
+            if fraction < self._threshold and doubted >= self._threshold:
+                label = "person" if was_person else "unverified"
+            elif fraction < self._threshold:
+                misses = previous.misses + 1 if previous is not None else 1
+                if was_person:
+                    label = "person"
+                elif misses >= self.confirmations:
+                    label = "not_person"
+                else:  # not yet confirmed: it stays what it was
+                    label = previous.label if previous is not None else "unverified"
             self._verdicts[cluster_id] = _Verdict(label, fraction, time_s, points, misses)
 
     def label(self, cluster_id: int, now_s: float, points: int = 0) -> tuple[Label, float]:

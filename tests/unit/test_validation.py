@@ -67,6 +67,26 @@ def test_one_missed_detection_never_hides_a_worker():
     assert book.label(2, 1.1, 300)[0] == "not_person"
 
 
+def test_a_cluster_in_a_doubted_box_is_never_turned_down():
+    book = VerdictBook(threshold=0.7, confirmations=3)
+    # Closed-loop seed 140: the detector scored the worker 0.2-0.47 check after check, under
+    # its confidence; the worker must not become a decoy.
+    for t in (0.0, 0.5, 1.0, 1.5, 2.0):
+        book.record(4, 0.0, time_s=t, points=3600, fraction_doubted=0.95)
+    assert book.label(4, 2.1, 3600)[0] == "unverified"
+    for t in (2.5, 3.0, 3.5):  # then in no box at all, three checks running
+        book.record(4, 0.0, time_s=t, points=3600, fraction_doubted=0.0)
+    assert book.label(4, 3.6, 3600)[0] == "not_person"
+    book.record(4, 0.0, time_s=4.0, points=3600, fraction_doubted=0.9)  # a doubted box again
+    assert book.label(4, 4.1, 3600)[0] == "unverified"
+    book.record(4, 0.0, time_s=4.5, points=3600, fraction_doubted=0.0)  # the count restarted
+    book.record(4, 0.0, time_s=5.0, points=3600, fraction_doubted=0.0)
+    assert book.label(4, 5.1, 3600)[0] == "unverified"
+    book.record(5, 0.9, time_s=0.0, points=500, fraction_doubted=0.9)
+    book.record(5, 0.0, time_s=0.5, points=500, fraction_doubted=0.9)
+    assert book.label(5, 0.6, 500)[0] == "person", "a doubted box does not demote a person"
+
+
 def test_a_cluster_that_grew_since_its_verdict_is_unverified():
     book = VerdictBook(confirmations=1)
     book.record(3, 0.0, time_s=0.0, points=400)  # the mannequin
