@@ -54,6 +54,12 @@ class PersonCheck:
         score_threshold: float = 0.5,
         doubt_threshold: float = 0.1,
     ) -> None:
+        if not 0.0 < doubt_threshold <= score_threshold:
+            # A doubt threshold above the confidence would drop the boxes between them.
+            raise ValueError(
+                f"doubt_threshold must lie in (0, score_threshold = {score_threshold}], "
+                f"got {doubt_threshold}"
+            )
         torch.set_num_threads(1)
         self._model = person_detector(in_channels=2, weights=weights)
         self._depth_camera = depth_camera
@@ -72,6 +78,7 @@ class PersonCheck:
         return with_depth_extent(decode(outputs, self._doubt_threshold)[0], depth_m)
 
     def run(self, job: CheckJob) -> list[PersonBox]:
+        """Records each cluster's shares in the verdict book; returns every box drawn."""
         boxes = self.boxes(job.temperature_c, job.depth_mm)
         confident = [box for box in boxes if box.score >= self._score_threshold]
         for cluster_id, points in job.clusters.items():

@@ -1,13 +1,15 @@
 """The detector's verdicts on simulated frames: the mannequin and the coat rack are not
 persons, the worker is."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from common.robot_model import sia5d
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
-from services.sensor_fusion.validation import VerdictBook
+from services.sensor_fusion.validation import PersonBox, VerdictBook
 from services.workcell_sim.motion import ProceduralEpisodes
 from services.workcell_sim.scene import default_layout
 from services.workcell_sim.world import RobotGeometry, Workcell
@@ -70,3 +72,41 @@ def test_decoys_brought_in_are_not_persons_once_checked():
     assert labels[worker.cluster_id] == "person"
     # The closest pair is the worker's, never the mannequin's.
     assert later.closest_cluster_id == worker.cluster_id
+
+
+class _FixedBoxes(PersonCheck):
+    """The real check with the detector's boxes given, to test what it records."""
+
+    def __init__(self, boxes: list[PersonBox], camera, verdicts: VerdictBook) -> None:
+        super().__init__(DEFAULT_WEIGHTS, camera, camera, verdicts)
+        self._given = boxes
+
+    def boxes(self, temperature_c, depth_mm) -> list[PersonBox]:
+        return self._given
+
+
+def test_a_doubted_box_keeps_a_cluster_unverified_and_a_confident_one_makes_a_person():
+    rig = {s.camera_id: s for s in Workcell(None, seed=3, decoys=False).rig}
+    camera = pinhole(rig["thermal"])
+    # Points 2 m ahead of the camera on its axis project to its image centre.
+    pose = np.asarray(camera.pose_cell_from_camera)
+    points = np.tile(pose[:3, 3] + pose[:3, :3] @ [0.0, 0.0, 2.0], (50, 1)).astype(np.float32)
+    col, row = camera.cx, camera.cy
+    box = PersonBox(col - 20, row - 20, col + 20, row + 20)
+    image = np.zeros((2, 2), np.float32), np.zeros((2, 2), np.uint16)
+    for score, label in ((0.3, "unverified"), (0.6, "person")):
+        verdicts = VerdictBook(confirmations=1)
+        check = _FixedBoxes([replace(box, score=score)], camera, verdicts)
+        check.run(CheckJob(0.0, *image, {1: points}))
+        assert verdicts.label(1, 0.1, 50)[0] == label, score
+    verdicts = VerdictBook(confirmations=1)
+    _FixedBoxes([], camera, verdicts).run(CheckJob(0.0, *image, {1: points}))
+    assert verdicts.label(1, 0.1, 50)[0] == "not_person", "in no box at all"
+
+
+def test_the_doubt_threshold_lies_below_the_confidence():
+    rig = {s.camera_id: s for s in Workcell(None, seed=3, decoys=False).rig}
+    camera = pinhole(rig["thermal"])
+    with pytest.raises(ValueError, match="doubt_threshold"):
+        PersonCheck(DEFAULT_WEIGHTS, camera, camera, VerdictBook(), score_threshold=0.3,
+                    doubt_threshold=0.4)  # fmt: skip

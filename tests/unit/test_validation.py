@@ -82,6 +82,14 @@ def test_a_cluster_in_a_doubted_box_is_never_turned_down():
     book.record(4, 0.0, time_s=4.5, points=3600, fraction_doubted=0.0)  # the count restarted
     book.record(4, 0.0, time_s=5.0, points=3600, fraction_doubted=0.0)
     assert book.label(4, 5.1, 3600)[0] == "unverified"
+    book.record(6, 0.0, time_s=0.0, points=300, fraction_doubted=0.0)  # two misses,
+    book.record(6, 0.0, time_s=0.5, points=300, fraction_doubted=0.0)
+    book.record(6, 0.0, time_s=1.0, points=300, fraction_doubted=0.7)  # a doubt resets them
+    book.record(6, 0.0, time_s=1.5, points=300, fraction_doubted=0.0)
+    book.record(6, 0.0, time_s=2.0, points=300, fraction_doubted=0.0)
+    assert book.label(6, 2.1, 300)[0] == "unverified"
+    book.record(6, 0.0, time_s=2.5, points=300, fraction_doubted=0.5)  # mostly outside: a miss
+    assert book.label(6, 2.6, 300)[0] == "not_person"
     book.record(5, 0.9, time_s=0.0, points=500, fraction_doubted=0.9)
     book.record(5, 0.0, time_s=0.5, points=500, fraction_doubted=0.9)
     assert book.label(5, 0.6, 500)[0] == "person", "a doubted box does not demote a person"
