@@ -74,6 +74,11 @@ def test_decoys_brought_in_are_not_persons_once_checked():
     assert later.closest_cluster_id == worker.cluster_id
 
 
+def _thermal_camera():
+    rig = {s.camera_id: s for s in Workcell(None, seed=3, decoys=False).rig}
+    return pinhole(rig["thermal"])
+
+
 class _FixedBoxes(PersonCheck):
     """The real check with the detector's boxes given, to test what it records."""
 
@@ -86,8 +91,7 @@ class _FixedBoxes(PersonCheck):
 
 
 def test_a_doubted_box_keeps_a_cluster_unverified_and_a_confident_one_makes_a_person():
-    rig = {s.camera_id: s for s in Workcell(None, seed=3, decoys=False).rig}
-    camera = pinhole(rig["thermal"])
+    camera = _thermal_camera()
     # Points 2 m ahead of the camera on its axis project to its image centre.
     pose = np.asarray(camera.pose_cell_from_camera)
     points = np.tile(pose[:3, 3] + pose[:3, :3] @ [0.0, 0.0, 2.0], (50, 1)).astype(np.float32)
@@ -105,8 +109,7 @@ def test_a_doubted_box_keeps_a_cluster_unverified_and_a_confident_one_makes_a_pe
 
 
 def test_the_doubt_threshold_lies_below_the_confidence():
-    rig = {s.camera_id: s for s in Workcell(None, seed=3, decoys=False).rig}
-    camera = pinhole(rig["thermal"])
+    camera = _thermal_camera()
     with pytest.raises(ValueError, match="doubt_threshold"):
         PersonCheck(DEFAULT_WEIGHTS, camera, camera, VerdictBook(), score_threshold=0.3,
                     doubt_threshold=0.4)  # fmt: skip
