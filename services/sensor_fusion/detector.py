@@ -107,10 +107,12 @@ class PersonDetector(nn.Module):
 
 
 def decode(
-    outputs: DetectorOutput, score_threshold: float = 0.3, max_detections: int = 5
+    outputs: DetectorOutput, score_threshold: float = 0.3, max_detections: int | None = None
 ) -> list[list[PersonBox]]:
     """Boxes per image of the batch: heatmap peaks (3x3 local maxima) scoring at least
-    `score_threshold`, best first, clipped to the thermal image."""
+    `score_threshold`, best first, clipped to the thermal image; with `max_detections`, only
+    that many of the best (never in the safety path: a person whose box were cut off would
+    count as a miss)."""
     scores = torch.sigmoid(outputs.heatmap[:, 0])
     peaks = scores == F.max_pool2d(scores[:, None], 3, stride=1, padding=1)[:, 0]
     results: list[list[PersonBox]] = []

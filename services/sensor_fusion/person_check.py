@@ -26,7 +26,7 @@ from services.sensor_fusion.fusion import Pinhole, register_depth_to_thermal, rg
 from services.sensor_fusion.validation import (
     PersonBox,
     VerdictBook,
-    fraction_in_person_boxes,
+    shares_in_person_boxes,
     with_depth_extent,
 )
 
@@ -80,11 +80,11 @@ class PersonCheck:
     def run(self, job: CheckJob) -> list[PersonBox]:
         """Records each cluster's shares in the verdict book; returns every box drawn."""
         boxes = self.boxes(job.temperature_c, job.depth_mm)
-        confident = [box for box in boxes if box.score >= self._score_threshold]
         for cluster_id, points in job.clusters.items():
-            fraction = fraction_in_person_boxes(points, confident, self._thermal_camera)
-            doubted = fraction_in_person_boxes(points, boxes, self._thermal_camera)
-            self._verdicts.record(cluster_id, fraction, job.time_s, len(points), doubted)
+            shares = shares_in_person_boxes(points, boxes, self._thermal_camera,
+                                            self._score_threshold)  # fmt: skip
+            if shares is not None:
+                self._verdicts.record(cluster_id, shares[0], job.time_s, len(points), shares[1])
         return boxes
 
 

@@ -266,8 +266,9 @@ class SensorFusion:
         )  # fmt: skip
         # The source stamp is the capture of the oldest camera frame used (latency is
         # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
-        self._humans_pub.put(self._humans_message(result, oldest))
+        # The closest pair goes first: the safety FIS waits for it, the predictor does not.
         self._closest_pub.put(self._closest_message(result, state, oldest))
+        self._humans_pub.put(self._humans_message(result, oldest))
         self._submit_person_check(result, frames, heat, oldest)
         return result
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, replace
-from typing import Literal, cast
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,17 +67,30 @@ def fraction_in_person_boxes(
     points: NDArray[np.floating], boxes: list[PersonBox], camera: Pinhole
 ) -> float | None:
     """Share of the points the camera sees that fall inside some box; None if it sees none."""
+    shares = shares_in_person_boxes(points, boxes, camera, confident_score=0.0)
+    return None if shares is None else shares[1]
+
+
+def shares_in_person_boxes(
+    points: NDArray[np.floating], boxes: list[PersonBox], camera: Pinhole, confident_score: float
+) -> tuple[float, float] | None:
+    """(share in the boxes scoring at least `confident_score`, share in any box) of the points
+    the camera sees, projected once; None if it sees none."""
     col, row, z, inside = project(points, camera)
     if not inside.any():
         return None
     col, row, z = col[inside], row[inside], z[inside]
-    hit = np.zeros(len(col), dtype=bool)
+    confident = np.zeros(len(col), dtype=bool)
+    anywhere = np.zeros(len(col), dtype=bool)
     for box in boxes:
-        hit |= (
+        hit = (
             (col >= box.left) & (col < box.right) & (row >= box.top) & (row < box.bottom)
             & (z <= box.far_m)
         )  # fmt: skip
-    return float(hit.mean())
+        anywhere |= hit
+        if box.score >= confident_score:
+            confident |= hit
+    return float(confident.mean()), float(anywhere.mean())
 
 
 @dataclass
@@ -140,20 +153,25 @@ class VerdictBook:
         doubted = fraction if fraction_doubted is None else max(fraction, fraction_doubted)
         with self._lock:
             previous = self._verdicts.get(cluster_id)
-            # A person stays one while tracked: misses never make a worker a decoy.
-            was_person = previous is not None and previous.label == "person"
-            misses, label = 0, cast(Label, "person")
-            if fraction < self._threshold and doubted >= self._threshold:
-                label = "person" if was_person else "unverified"
-            elif fraction < self._threshold:
-                misses = previous.misses + 1 if previous is not None else 1
-                if was_person:
-                    label = "person"
-                elif misses >= self.confirmations:
-                    label = "not_person"
-                else:  # not yet confirmed: it stays what it was
-                    label = previous.label if previous is not None else "unverified"
+            label, misses = self._next(previous, fraction >= self._threshold,
+                                       doubted >= self._threshold)  # fmt: skip
             self._verdicts[cluster_id] = _Verdict(label, fraction, time_s, points, misses)
+
+    def _next(self, previous: _Verdict | None, confident: bool, doubted: bool) -> tuple[Label, int]:
+        """(label, consecutive misses) after a check that found the cluster in a confident
+        box, in a doubted one only, or in neither (a miss)."""
+        was_person = previous is not None and previous.label == "person"
+        if confident:
+            return "person", 0
+        if doubted:
+            return ("person" if was_person else "unverified"), 0
+        misses = (previous.misses if previous is not None else 0) + 1
+        if was_person:  # misses never make a worker a decoy
+            return "person", misses
+        if misses >= self.confirmations:
+            return "not_person", misses
+        # Not yet confirmed: it stays what it was.
+        return (previous.label if previous is not None else "unverified"), misses
 
     def label(self, cluster_id: int, now_s: float, points: int = 0) -> tuple[Label, float]:
         """(label, share in person boxes); without a recent verdict, 'unverified' (a person)."""

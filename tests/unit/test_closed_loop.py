@@ -151,13 +151,15 @@ def test_journaled_runs_of_other_code_are_run_again_and_compared(tmp_path):
     for entry in entries:
         entry["code"] = "0123456789abcdef"
     entries[1]["result"]["stop_time_s"] += 0.1
+    # Another machine rounding the last digits otherwise: the same run.
+    entries[0]["result"]["cycles"] *= 1 + 1e-15
     del entries[0]["result"]["stop_fail_safe_s"]  # journaled before it was measured
     journal.path.write_text("".join(json.dumps(e) + "\n" for e in entries))
     assert journal.done() == {}, "other code: not taken up"
     runs = {r.seed: r for r in reproduce(journal, 5)}
     assert set(runs) == {4, 5} and runs[4].journal_code == "0123456789abcdef"
-    assert runs[4].differences == {}
-    assert set(runs[5].differences) == {"stop_time_s"}
+    assert runs[4].differences == {} and set(runs[4].rounding) == {"cycles"}
+    assert set(runs[5].differences) == {"stop_time_s"} and runs[5].rounding == {}
 
 
 def test_the_code_digest_covers_what_a_scenario_runs_and_not_the_predictor(tmp_path):

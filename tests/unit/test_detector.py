@@ -70,6 +70,20 @@ def test_decode_hand_made_heatmap():
     assert decode(DetectorOutput(heatmap, size, offset), score_threshold=0.999) == [[]]
 
 
+def test_decode_keeps_every_peak_unless_asked_for_fewer():
+    # Seven people in view: a cap would drop a box, and its person would count as a miss.
+    heatmap = torch.full((1, 1, GRID_HEIGHT, GRID_WIDTH), -10.0)
+    for i in range(7):
+        heatmap[0, 0, 2 + 2 * i, 3 * i] = 1.0 + i
+    outputs = DetectorOutput(heatmap, torch.full((1, 2, GRID_HEIGHT, GRID_WIDTH), 0.1),
+                             torch.zeros(1, 2, GRID_HEIGHT, GRID_WIDTH))  # fmt: skip
+    (boxes,) = decode(outputs, score_threshold=0.5)
+    assert len(boxes) == 7
+    assert [b.score for b in boxes] == sorted((b.score for b in boxes), reverse=True)
+    (best,) = decode(outputs, score_threshold=0.5, max_detections=3)
+    assert best == boxes[:3]
+
+
 def test_weights_round_trip_and_config_mismatch(tmp_path):
     model = person_detector(in_channels=2).eval()
     path = tmp_path / "dt_cnn.pt"

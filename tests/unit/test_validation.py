@@ -8,6 +8,7 @@ from services.sensor_fusion.validation import (
     PersonBox,
     VerdictBook,
     fraction_in_person_boxes,
+    shares_in_person_boxes,
     with_depth_extent,
 )
 
@@ -31,6 +32,21 @@ def test_fraction_inside_boxes():
     behind = points.copy()
     behind[:, 0] = -3.0
     assert fraction_in_person_boxes(behind, [box], CAMERA) is None
+
+
+def test_shares_in_confident_boxes_and_in_any_box():
+    points = _column(0.0)
+    confident = PersonBox(44.5, 39.5, 54.5, 80, score=0.8)  # the lower half
+    doubted = PersonBox(44.5, 0, 54.5, 39.5, score=0.3)  # the upper half
+    shares = shares_in_person_boxes(points, [doubted, confident], CAMERA, confident_score=0.5)
+    assert shares == pytest.approx((0.5, 1.0), abs=0.02)
+    assert shares_in_person_boxes(points, [doubted], CAMERA, 0.5) == pytest.approx(
+        (0.0, 0.5), abs=0.02
+    )
+    assert shares_in_person_boxes(points, [], CAMERA, 0.5) == (0.0, 0.0)
+    behind = points.copy()
+    behind[:, 0] = -3.0
+    assert shares_in_person_boxes(behind, [confident], CAMERA, 0.5) is None
 
 
 def test_a_cluster_is_a_person_until_shown_otherwise():

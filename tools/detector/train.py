@@ -52,6 +52,9 @@ NAMES = {"d": "D-CNN", "t": "T-CNN", "dt": "DT-CNN"}
 PAPER_TABLE_II = {"d": (65.09, 36.87, 17.53), "t": (62.76, 64.35, 4.37), "dt": (57.54, 2.47, 11.85)}
 SIZE_WEIGHT = 5.0
 OFFSET_WEIGHT = 1.0
+# The best five boxes of each image are scored, as in the committed detector report (a
+# frame of the dataset shows one worker at most).
+EVALUATED_BOXES = 5
 
 
 def default_weights_path(variant: str) -> Path:
@@ -209,7 +212,8 @@ def average_precision(
 def detect(model: PersonDetector, data: DetectorDataset, variant: str, threshold: float):
     out: list[list[PersonBox]] = []
     for start in range(0, len(data), 32):
-        out.extend(decode(model(data.inputs(variant, slice(start, start + 32))), threshold))
+        outputs = model(data.inputs(variant, slice(start, start + 32)))
+        out.extend(decode(outputs, threshold, max_detections=EVALUATED_BOXES))
     return out
 
 

@@ -17,7 +17,8 @@ Each run's metrics go to --out/runs.jsonl as it ends, stamped with a digest of t
 the scenario settings: a long run that is stopped keeps what it did, and the same command
 again (same code, same settings) takes those runs up and does only the rest.
 `--reproduce N` runs N of a journal's runs again with this code, whatever code made them,
-and compares every metric: whether later changes alter what a scenario computes.
+and compares every metric: whether later changes alter what a scenario computes (metrics
+that differ only in their last digits, relative 1e-9, are the same run rounded otherwise).
 
     python -m tools.scenarios --out docs/reports/closed_loop/both_1000 --reproduce 24
 """
@@ -33,6 +34,7 @@ from pathlib import Path
 from tools.progress import print_progress
 from tools.scenarios.closed_loop import ScenarioConfig
 from tools.scenarios.report import (
+    ROUNDING_REL_TOL,
     Journal,
     Reproduction,
     reproduce,
@@ -65,7 +67,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--reproduce", type=int, metavar="N",
                         help="run N of the journal's runs again (whatever code made them: the "
                         "extremes first, then a random sample) and compare every metric; exit 1 "
-                        "if any differs. Runs nothing else and writes nothing")  # fmt: skip
+                        "if any differs by more than rounding (relative 1e-9). Runs nothing "
+                        "else and writes nothing")  # fmt: skip
     return parser
 
 
@@ -105,18 +108,24 @@ def _reproduce(journal: Journal, count: int, jobs: int) -> int:
     for run in runs:
         print(_reproduction_line(run))
     same = sum(not run.differences for run in runs)
-    print(f"{same} of {len(runs)} runs of {journal.path} reproduced exactly by this code")
+    exact = sum(not run.differences and not run.rounding for run in runs)
+    print(f"{same} of {len(runs)} runs of {journal.path} reproduced by this code ({exact} "
+          f"exactly, {same - exact} to rounding: relative {ROUNDING_REL_TOL:g})")  # fmt: skip
     return 0 if same == len(runs) else 1
 
 
 def _reproduction_line(run: Reproduction) -> str:
-    verdict = (
-        "identical"
-        if not run.differences
-        else "DIFFERS: "
-        + ", ".join(f"{k} {old} -> {new}" for k, (old, new) in run.differences.items())
-    )
+    if run.differences:
+        verdict = "DIFFERS: " + _changes(run.differences)
+    elif run.rounding:
+        verdict = "the same to rounding: " + _changes(run.rounding)
+    else:
+        verdict = "identical"
     return f"seed {run.seed:>5} {run.mode:<8} (journal code {run.journal_code}) {verdict}"
+
+
+def _changes(metrics: dict[str, tuple[float, float]]) -> str:
+    return ", ".join(f"{k} {old} -> {new}" for k, (old, new) in metrics.items())
 
 
 if __name__ == "__main__":

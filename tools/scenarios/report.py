@@ -187,14 +187,21 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
     return summary
 
 
+# Metrics this close are the same run: the same code on another session's machine can
+# round the last digits otherwise (vectorised kernels pick their instructions by CPU).
+ROUNDING_REL_TOL = 1e-9
+
+
 @dataclass(frozen=True)
 class Reproduction:
-    """A journaled run run again by this code: which metrics differ (none: reproduced)."""
+    """A journaled run run again by this code: which metrics differ (none: reproduced), and
+    which only in their last digits (floating-point rounding, no change of behaviour)."""
 
     seed: int
     mode: str
     journal_code: str
     differences: dict[str, tuple[float, float]]
+    rounding: dict[str, tuple[float, float]]
 
 
 def reproduce(
@@ -202,8 +209,9 @@ def reproduce(
 ) -> list[Reproduction]:
     """Run `count` of the journal's runs again and compare every metric exactly: the runs the
     report's extremes come from (least margin and true distance per mode), then a seeded
-    random sample. Lockstep runs are deterministic, so the same code gives the same numbers;
-    this shows whether code changed since the journal changes what a scenario computes."""
+    random sample. Lockstep runs are deterministic, so the same code gives the same numbers
+    up to rounding; this shows whether code changed since the journal changes what a
+    scenario computes."""
     entries = journal.entries()
     chosen = _extremes(entries)
     rest = sorted(set(entries) - set(chosen))
@@ -213,8 +221,10 @@ def reproduce(
     reproductions = []
     for result in _run_all(work, jobs):
         code, old = entries[(result.seed, result.mode)]
-        differences = _differences(old, result)
-        reproductions.append(Reproduction(result.seed, result.mode, code, differences))
+        changed = _differences(old, result)
+        rounding = {k: v for k, v in changed.items() if _rounding_only(*v)}
+        differences = {k: v for k, v in changed.items() if k not in rounding}
+        reproductions.append(Reproduction(result.seed, result.mode, code, differences, rounding))
         if progress is not None:
             progress(len(reproductions), len(work))
     return reproductions
@@ -235,6 +245,11 @@ def _differences(old: ScenarioResult, new: ScenarioResult) -> dict[str, tuple[fl
     before, after = _metrics(old), _metrics(new)
     return {k: (before[k], after[k]) for k in before
             if before[k] != after[k] and not _not_journaled(before[k])}  # fmt: skip
+
+
+def _rounding_only(old, new) -> bool:
+    floats = isinstance(old, float) and isinstance(new, float)
+    return floats and math.isclose(old, new, rel_tol=ROUNDING_REL_TOL, abs_tol=1e-12)
 
 
 def _not_journaled(value) -> bool:
