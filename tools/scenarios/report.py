@@ -187,8 +187,8 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
     return summary
 
 
-# Metrics this close are the same run: the same code on another session's machine can
-# round the last digits otherwise (vectorised kernels pick their instructions by CPU).
+# Metrics this close are the same run rounded otherwise: the journal's own code, run in a
+# later session, gave 2 of 24 of its 1,000-seed runs back differing in the last digit only.
 ROUNDING_REL_TOL = 1e-9
 
 
