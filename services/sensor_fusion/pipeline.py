@@ -31,6 +31,7 @@ from services.sensor_fusion.segmentation import (
     foreground_mask,
     pixels_to_cell_points,
     voxel_downsample,
+    voxel_keys,
 )
 from services.sensor_fusion.self_filter import remove_robot_points
 from services.sensor_fusion.tracking import ClosestPointTracker, TrackedPoint
@@ -42,7 +43,8 @@ def thin_points(points: NDArray, voxel_m: float) -> NDArray[np.intp]:
     if len(points) == 0:
         return np.zeros(0, np.intp)
     cells = np.floor(points / voxel_m).astype(np.int64)
-    _, first = np.unique(cells, axis=0, return_index=True)
+    # A sort of one key per point: several times faster than unique rows (axis=0).
+    _, first = np.unique(voxel_keys(np.ascontiguousarray(cells.T)), return_index=True)
     return np.sort(first)
 
 

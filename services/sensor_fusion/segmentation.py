@@ -364,6 +364,15 @@ def _dense_voxel_means(columns: NDArray, cells: NDArray, extent: NDArray) -> F32
     return out
 
 
+def voxel_keys(cells: NDArray[np.int64]) -> NDArray[np.int64]:
+    """One int64 per voxel (3, N) of indices, ordered as the (i, j, k) rows are; ValueError
+    if an index lies outside +-2**20."""
+    if not np.all(np.abs(cells) < _KEY_HALF):
+        raise ValueError("points too far from the origin for this voxel size")
+    shifted = cells + _KEY_HALF
+    return (shifted[0] << (2 * _KEY_BITS)) | (shifted[1] << _KEY_BITS) | shifted[2]
+
+
 def voxel_downsample(points: ArrayLike, voxel_m: float) -> F32:
     """One point per occupied voxel of edge `voxel_m`: the mean of its points, (M, 3) float32.
 
@@ -385,8 +394,7 @@ def voxel_downsample(points: ArrayLike, voxel_m: float) -> F32:
     extent = cells.max(axis=1) - low + 1
     if int(np.prod(extent)) <= _DENSE_BINS_PER_POINT * max(len(p), 4096):
         return _dense_voxel_means(columns, cells - low[:, None], extent)
-    cells += _KEY_HALF
-    keys = (cells[0] << (2 * _KEY_BITS)) | (cells[1] << _KEY_BITS) | cells[2]
+    keys = voxel_keys(cells)
     # One sort and segment sums: a third of the cost of np.unique(return_inverse=True).
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]

@@ -5,7 +5,7 @@ import pytest
 
 from common.robot_model import sia5d
 from services.robot_bridge.trajectory import default_sia5d_task
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
+from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
@@ -216,3 +216,18 @@ def test_the_tracked_velocity_follows_the_reaching_hand(setup):
     # 0.22 and 0.55: the constant-velocity model with the paper's Q lags the hand's
     # accelerations, and the closest point slides over the hand's surface).
     assert np.median(errors) < 0.25 and np.percentile(errors, 90) < 0.6, summary
+
+
+def test_thin_points_keeps_the_first_point_of_every_voxel():
+    rng = np.random.default_rng(3)
+    points = (rng.normal(size=(2000, 3)) * 0.4).astype(np.float32)  # both signs
+    points[1000:] = points[:1000] + 0.001  # a near twin of each, mostly in the same voxel
+    keep = thin_points(points, 0.04)
+    cells = [tuple(c) for c in np.floor(points / 0.04).astype(np.int64)]
+    first: dict[tuple, int] = {}
+    for i, cell in enumerate(cells):
+        first.setdefault(cell, i)
+    assert keep.tolist() == sorted(first.values())
+    assert thin_points(np.zeros((0, 3), np.float32), 0.04).shape == (0,)
+    with pytest.raises(ValueError, match="too far"):
+        thin_points(np.array([[1e6, 0.0, 0.0]], np.float32), 0.04)
