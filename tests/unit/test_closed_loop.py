@@ -86,6 +86,19 @@ def test_the_ideal_bound_runs_a_scenario_without_perception():
     assert np.allclose(separation[np.isfinite(separation)], SeparationParameters().static_margin)
 
 
+def test_the_floor_analysis_holds_s_at_its_floor_on_perception():
+    result = run_scenario(3, "floor", ScenarioConfig(duration_s=4.0))
+    assert result.mode == "floor" and result.contacts == 0
+    separation = np.array(result.series.separation)
+    measured = separation[np.isfinite(separation)]
+    assert len(measured), "the worker is measured by perception"
+    # No velocity terms: S is B + C + Z_S + Z_R, B larger only when the robot's own braking
+    # distance is.
+    floor = SeparationParameters().static_margin
+    assert np.all(measured >= floor - 1e-12) and np.median(measured) == pytest.approx(floor)
+    assert not np.allclose(result.series.distance, result.series.true_distance, equal_nan=True)
+
+
 def _result(mode, stop_s, cycles, fail_safe_s=0.0):
     return ScenarioResult(
         seed=1, mode=mode, duration_s=16.0, min_margin_m=0.1, max_override_age_s=0.05,
@@ -97,7 +110,7 @@ def _result(mode, stop_s, cycles, fail_safe_s=0.0):
 
 def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path):
     results = [_result("fis", 6.0, 1.0, 1.0), _result("constant", 12.0, 0.5, 4.0),
-               _result("ideal", 3.0, 1.6)]  # fmt: skip
+               _result("ideal", 3.0, 1.6), _result("floor", 4.0, 1.2)]  # fmt: skip
     summary = summarise(results, ScenarioConfig())
     assert summary["modes"]["constant"]["mean_stop_fail_safe_s"] == 4.0
     assert summary["fis_vs_constant"]["stop_time_reduction"] == pytest.approx(0.5)
@@ -108,8 +121,11 @@ def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path)
     assert summary["ideal_vs_constant"]["stop_time_goal_met"]
     free = summary["cycles_without_person"]
     assert summary["ideal_vs_constant"]["ideal_cycle_time_ratio"] == pytest.approx(free / 1.6)
+    assert summary["floor_vs_constant"]["stop_time_reduction"] == pytest.approx(2 / 3)
+    assert summary["floor_vs_constant"]["floor_cycle_time_ratio"] == pytest.approx(free / 1.2)
     write_report(results, summary, tmp_path, ScenarioConfig(duration_s=0.5))
-    assert "ideal bound" in (tmp_path / "report.md").read_text()
+    report = (tmp_path / "report.md").read_text()
+    assert "ideal bound" in report and "floor analysis" in report
     assert (tmp_path / "fig17_separation_fis.png").exists()  # its series run anew
 
 

@@ -7,7 +7,9 @@ worker, motions, tools and decoys for both), in lockstep and in process: the sim
 perception pipeline with its person detector, the safety monitor and the robot bridge's
 gate, watchdog and governor. `--modes fis,constant,ideal` adds the ideal bound: the true
 distance in place of perception and S at its floor B + C + Z_S + Z_R, the least stop time a
-monitor of this family that never overestimates the distance reaches in these scenarios.
+monitor of this family that never overestimates the distance reaches in these scenarios;
+`floor` the same floor of S on perception (alpha held at 0; an analysis, not a monitor), so
+that the gap between the FIS and the bound splits into the velocity terms and perception.
 Prints the aggregates and writes summary.json, report.md and the plots to --out: figs. 15
 and 17 from a FIS run, fig. 18 when a seed ran in both the FIS and the constant mode; the
 last line names what was written. Exit code 1 if any run broke the separation invariant or
@@ -32,7 +34,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tools.progress import print_progress
-from tools.scenarios.closed_loop import ScenarioConfig
+from tools.scenarios.closed_loop import MODES, ScenarioConfig
 from tools.scenarios.report import (
     ROUNDING_REL_TOL,
     Journal,
@@ -52,8 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", type=int, default=50, help="scenarios (seeds first..)")
     parser.add_argument("--first-seed", type=int, default=1)
     parser.add_argument("--modes", default="fis,constant",
-                        help="comma-separated, from fis, constant and ideal (the bound: true "
-                        "distance, S at its floor)")  # fmt: skip
+                        help="comma-separated, from fis, constant, ideal (the bound: true "
+                        "distance, S at its floor) and floor (perception, S at its floor: "
+                        "an analysis, not a monitor)")  # fmt: skip
     parser.add_argument("--duration", type=float, default=ScenarioConfig.duration_s,
                         help="seconds per scenario")  # fmt: skip
     parser.add_argument("--latency", type=float, default=ScenarioConfig.latency_s,
@@ -75,8 +78,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
-    if args.seeds < 1 or not modes or any(m not in ("fis", "constant", "ideal") for m in modes):
-        print("need --seeds >= 1 and --modes from fis,constant,ideal", file=sys.stderr)
+    if args.seeds < 1 or not modes or any(m not in MODES for m in modes):
+        print(f"need --seeds >= 1 and --modes from {','.join(MODES)}", file=sys.stderr)
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
     if args.reproduce is not None:

@@ -1,19 +1,23 @@
 """One closed-loop scenario, in process and in lockstep: simulator, perception, safety, robot.
 
-Consumes a seed, the safety mode (fis, the constant ISO/TS 15066 baseline, or the ideal
-bound) and the scenario settings; produces the run's time series and metrics. Every frame
-period (30 Hz) the simulated cell is rendered around the robot's current pose, the
-perception pipeline finds the people and the tracked closest pair, the safety monitor
-decides the speed override, and the robot controller advances through the frame period in
-control periods (125 Hz) with the same gate, watchdog and governor as the robot bridge. The
-override computed from a frame is applied `latency_s` after that frame's capture: the loop's
-reaction time, which the monitor's T_R must cover. Deterministic for a seed: no clock, no
-threads, no bus.
+Consumes a seed, the safety mode (fis, the constant ISO/TS 15066 baseline, the ideal bound
+or the floor analysis) and the scenario settings; produces the run's time series and
+metrics. Every frame period (30 Hz) the simulated cell is rendered around the robot's
+current pose, the perception pipeline finds the people and the tracked closest pair, the
+safety monitor decides the speed override, and the robot controller advances through the
+frame period in control periods (125 Hz) with the same gate, watchdog and governor as the
+robot bridge. The override computed from a frame is applied `latency_s` after that frame's
+capture: the loop's reaction time, which the monitor's T_R must cover. Deterministic for a
+seed: no clock, no threads, no bus.
 
 The ideal mode is not a monitor but the bound any monitor of this family meets: perception
 replaced by the simulator's true distance and alpha at 0, so S is its floor B + C + Z_S +
 Z_R. Whatever stops it stops every separation monitor with these terms that never takes
-the distance larger than it is; its stop time is the least any of them can reach.
+the distance larger than it is; its stop time is the least any of them can reach. The floor
+mode is no monitor either (eq. 2 needs the velocity terms it leaves out): the FIS monitor on
+perception with alpha held at 0, so S is the same floor (B larger only when the robot's own
+braking distance is). Between it and the FIS is what the velocity terms cost; between it
+and the ideal bound, what perception costs.
 
 The scenario (randomised by the seed): a worker with a random body walks in, works at the
 table (reaches into the six boxes, a screwdriver in hand at times) near the robot, and walks
@@ -54,7 +58,8 @@ from services.workcell_sim.worker import Worker
 from services.workcell_sim.world import Workcell
 from tools.simcell import depth_cameras, pinhole, robot_geometry
 
-Mode = Literal["fis", "constant", "ideal"]
+Mode = Literal["fis", "constant", "ideal", "floor"]
+MODES: tuple[Mode, ...] = ("fis", "constant", "ideal", "floor")
 
 
 @dataclass(frozen=True)
@@ -134,7 +139,8 @@ class ClosedLoop:
         self.governor = SpeedGovernor(config.stop_time_s, config.rise_rate_per_s)
         self.arbiter = OverrideArbiter(config.watchdog_timeout_s, int(0.1e9))
         self.monitor = SafetyMonitor(
-            MonitorConfig(mode="constant" if mode == "constant" else "fis")
+            MonitorConfig(mode="constant" if mode == "constant" else "fis"),
+            _NoRisk() if mode == "floor" else None,
         )
         # The background: the empty cell with the robot at its initial pose (the worker and
         # the decoys are brought in later, as a service that starts first would see it).
@@ -273,6 +279,16 @@ def ideal_decision(true_distance_m: float | None, params: SeparationParameters) 
     distance = max(0.0, true_distance_m)
     k = speed_override(distance, terms.s, params.nu)
     return Decision(k, "fis", "ideal: true distance, S at its floor", terms, distance, 0.0)
+
+
+class _NoRisk:
+    """A risk factor of 0 whatever the inputs: S at its floor (the floor mode)."""
+
+    def alpha(self, d_dot: float, velocity_product: float, temperature: float) -> float:
+        return 0.0
+
+    def alpha_old(self, d_dot: float, velocity_product: float) -> float:
+        return 0.0
 
 
 def _record(series: Series, t, decision, alpha_old, applied, truth, q_dot) -> None:

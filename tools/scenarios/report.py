@@ -181,7 +181,7 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "cycle_time_ratio": free_cycles / cycles if cycles > 0 else math.inf,
         }
     modes = summary["modes"]
-    for mode in ("fis", "ideal"):
+    for mode in ("fis", "ideal", "floor"):
         if mode in modes and "constant" in modes:
             summary[f"{mode}_vs_constant"] = _versus_constant(modes, mode)
     return summary
@@ -355,6 +355,16 @@ def _markdown(summary: dict) -> str:
             f"{ideal['ideal_cycle_time_ratio']:.2f}x: the least stop time in these scenarios "
             f"of any monitor with eq. 2, these terms and this k(d) that never overestimates "
             f"the distance.",
+        ]
+    floor = summary.get("floor_vs_constant")
+    if floor:
+        lines += [
+            "",
+            f"The floor analysis (perception and the FIS monitor with alpha held at 0, S at "
+            f"its floor; no monitor, eq. 2 needs the velocity terms): stop time "
+            f"{100 * floor['stop_time_reduction']:.1f} % lower than constant S, cycle time "
+            f"{floor['floor_cycle_time_ratio']:.2f}x. Between it and the FIS is what the "
+            f"velocity terms cost, between it and the ideal bound what perception costs.",
         ]
     return "\n".join(lines) + "\n"
 
