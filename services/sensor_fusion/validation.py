@@ -63,14 +63,6 @@ def with_depth_extent(
     return bounded
 
 
-def fraction_in_person_boxes(
-    points: NDArray[np.floating], boxes: list[PersonBox], camera: Pinhole
-) -> float | None:
-    """Share of the points the camera sees that fall inside some box; None if it sees none."""
-    shares = shares_in_person_boxes(points, boxes, camera, confident_score=0.0)
-    return None if shares is None else shares[1]
-
-
 def shares_in_person_boxes(
     points: NDArray[np.floating], boxes: list[PersonBox], camera: Pinhole, confident_score: float
 ) -> tuple[float, float] | None:

@@ -7,7 +7,6 @@ from common.geometry import look_at
 from services.sensor_fusion.validation import (
     PersonBox,
     VerdictBook,
-    fraction_in_person_boxes,
     shares_in_person_boxes,
     with_depth_extent,
 )
@@ -21,17 +20,22 @@ def _column(y: float, n: int = 200) -> np.ndarray:
     return np.column_stack([np.full(n, 3.0), np.full(n, y), np.linspace(0.5, 1.5, n)])
 
 
+def _in_any_box(points: np.ndarray, boxes: list[PersonBox]) -> float | None:
+    shares = shares_in_person_boxes(points, boxes, CAMERA, confident_score=0.0)
+    return None if shares is None else shares[1]
+
+
 def test_fraction_inside_boxes():
     points = _column(0.0)
     col_centre = 49.5  # y = 0 projects onto the image centre column
     box = PersonBox(col_centre - 5, 0, col_centre + 5, 80)
-    assert fraction_in_person_boxes(points, [box], CAMERA) == pytest.approx(1.0)
+    assert _in_any_box(points, [box]) == pytest.approx(1.0)
     half = PersonBox(col_centre - 5, 39.5, col_centre + 5, 80)
-    assert fraction_in_person_boxes(points, [half], CAMERA) == pytest.approx(0.5, abs=0.02)
-    assert fraction_in_person_boxes(points, [], CAMERA) == 0.0
+    assert _in_any_box(points, [half]) == pytest.approx(0.5, abs=0.02)
+    assert _in_any_box(points, []) == 0.0
     behind = points.copy()
     behind[:, 0] = -3.0
-    assert fraction_in_person_boxes(behind, [box], CAMERA) is None
+    assert _in_any_box(behind, [box]) is None
 
 
 def test_shares_in_confident_boxes_and_in_any_box():
@@ -127,7 +131,7 @@ def test_a_box_ends_behind_the_person():
     assert box.far_m == pytest.approx(3.3)
     person, coat_rack = _column(0.0), _column(0.0)
     coat_rack[:, 0] = 4.0  # straight behind the person, 1.5 m further
-    assert fraction_in_person_boxes(person, [box], CAMERA) == pytest.approx(1.0)
-    assert fraction_in_person_boxes(coat_rack, [box], CAMERA) == 0.0
+    assert _in_any_box(person, [box]) == pytest.approx(1.0)
+    assert _in_any_box(coat_rack, [box]) == 0.0
     (unbounded,) = with_depth_extent([PersonBox(0, 0, 100, 4)], depth)
     assert unbounded.far_m == np.inf, "no depth: the box is not cut short"
