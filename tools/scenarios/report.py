@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from tools.scenarios.closed_loop import (
+    MODES,
     Mode,
     ScenarioConfig,
     ScenarioResult,
@@ -181,8 +182,8 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "cycle_time_ratio": free_cycles / cycles if cycles > 0 else math.inf,
         }
     modes = summary["modes"]
-    for mode in ("fis", "ideal", "floor"):
-        if mode in modes and "constant" in modes:
+    for mode in MODES:
+        if mode != "constant" and mode in modes and "constant" in modes:
             summary[f"{mode}_vs_constant"] = _versus_constant(modes, mode)
     return summary
 
@@ -207,7 +208,7 @@ class Reproduction:
 def reproduce(
     journal: Journal, count: int, jobs: int = 1, progress: Callable[[int, int], None] | None = None
 ) -> list[Reproduction]:
-    """Run `count` of the journal's runs again and compare every metric exactly: the runs the
+    """Run `count` of the journal's runs again and compare every metric: the runs the
     report's extremes come from (least margin and true distance per mode), then a seeded
     random sample. Lockstep runs are deterministic, so the same code gives the same numbers
     up to rounding; this shows whether code changed since the journal changes what a
