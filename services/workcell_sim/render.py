@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.geometry import Capsules, FloatArray
+from services.workcell_sim import raster
 from services.workcell_sim.cameras import CameraSpec, DepthNoise, ThermalNoise
 from services.workcell_sim.scene import ShapeSet, StaticScene
 
@@ -32,6 +33,7 @@ Rect = tuple[int, int, int, int]  # rows v0:v1, columns u0:u1
 
 # Hits closer than this to the optical centre (and shapes wholly behind it) are ignored.
 NEAR_M = 1e-3
+_NEAR_F32 = np.float32(NEAR_M)  # as NumPy compares a float32 image with NEAR_M
 
 
 class _PixelGrid:
@@ -46,6 +48,11 @@ class _PixelGrid:
         self.dd = (1.0 + self.xs[None, :] ** 2 + self.ys[:, None] ** 2).astype(np.float32)
         self.inv_dd = (1.0 / self.dd).astype(np.float32)
         self.full: Rect = (0, k.height, 0, k.width)
+
+    @property
+    def norms(self) -> tuple[F32, F32]:
+        """|d|^2 and 1 / |d|^2 per pixel, as the compiled kernels take them."""
+        return self.dd, self.inv_dd
 
     def dot(self, rect: Rect, p: list[float]) -> F32:
         """d . p for every pixel of `rect` (p as Python floats keeps the result float32)."""
@@ -69,6 +76,9 @@ class _DotTerms:
         """d . p_i over the pixels of `rect`."""
         v0, v1, u0, u1 = rect
         return np.add.outer(self.rows[i, v0:v1], self.cols[i, u0:u1])
+
+    def take(self, indices: NDArray[np.intp]) -> _DotTerms:
+        return _DotTerms(self.rows[indices], self.cols[indices])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -220,6 +230,13 @@ class _SegmentPass:
         self.k_a = (aa - radii * radii).astype(np.float32)
         self.k_b = (bb - radii * radii).astype(np.float32)
 
+    def compiled_terms(self, indices: NDArray[np.intp]) -> tuple[F32, ...]:
+        """The terms `raster.composite_capsules` takes, for the capsules at `indices`."""
+        scalars = [np.float32(x)[indices] for x in (self.baba, self.a_ba, self.qc)]
+        d_ba, d_w, d_a = (terms.take(indices) for terms in (self.d_ba, self.d_w, self.d_a))
+        return (d_ba.rows, d_ba.cols, d_w.rows, d_w.cols, d_a.rows, d_a.cols, *scalars,
+                self.k_a[indices], self.k_b[indices])  # fmt: skip
+
     def _lateral(self, i: int, rect: Rect) -> tuple[F32, F32, F32, F32, F32]:
         """(t, axial y, d.ba, qa, nqb) of the first lateral hit."""
         v0, v1, u0, u1 = rect
@@ -309,6 +326,14 @@ class _Canvas:
             closer &= t > NEAR_M
         np.copyto(view, t, where=closer)
         np.copyto(self.ids[v0:v1, u0:u1], np.int16(object_id), where=closer)
+        self._grow(v0, v1, u0, u1)
+
+    def touch(self, rects: NDArray[np.intp]) -> None:
+        """Mark rectangles (n, 4) drawn by a compiled kernel."""
+        if len(rects):
+            self._grow(rects[:, 0].min(), rects[:, 1].max(), rects[:, 2].min(), rects[:, 3].max())
+
+    def _grow(self, v0: int, v1: int, u0: int, u1: int) -> None:
         d = self.dirty
         d[0], d[1], d[2], d[3] = min(d[0], v0), max(d[1], v1), min(d[2], u0), max(d[3], u1)
 
@@ -319,10 +344,16 @@ class _Canvas:
 
 
 class _ShapeDrawer:
-    """Draws shape sets as seen from one camera."""
+    """Draws shape sets as seen from one camera.
 
-    def __init__(self, camera: CameraSpec) -> None:
+    `compiled` draws spheres and capsules with the kernels of `raster`; otherwise with the
+    NumPy formulation they are bit-identical to (the reference, and for the shapes that have
+    no kernel: cylinders, boxes and planes, which only the static scene has in numbers).
+    """
+
+    def __init__(self, camera: CameraSpec, compiled: bool = True) -> None:
         self.grid = _PixelGrid(camera)
+        self.compiled = compiled
         pose = camera.pose_camera_from_cell
         self._rotation = pose[:3, :3]
         self._translation = pose[:3, 3]
@@ -341,20 +372,14 @@ class _ShapeDrawer:
 
     def _visible(
         self, bounds: tuple[NDArray[np.intp], NDArray[np.bool_]], clip: bool
-    ) -> list[tuple[int, Rect, bool]]:
-        """(index, rectangle, needs the behind-the-camera test) of every visible shape."""
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.bool_]]:
+        """Indices, rectangles (n, 4) and behind-the-camera tests of every visible shape."""
         rects, ahead = bounds
         if not clip:
-            rects = np.tile(np.array(self.grid.full), (len(rects), 1))
+            rects = np.tile(np.array(self.grid.full, dtype=np.intp), (len(rects), 1))
             ahead = np.zeros(len(rects), dtype=bool)
-        shown = (rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])
-        return [
-            (i, tuple(rect), not is_ahead)
-            for i, (rect, is_ahead, show) in enumerate(
-                zip(rects.tolist(), ahead.tolist(), shown.tolist(), strict=True)
-            )
-            if show
-        ]
+        shown = np.flatnonzero((rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2]))
+        return shown, np.ascontiguousarray(rects[shown], dtype=np.intp), ~ahead[shown]
 
     def _draw_spheres(self, shapes: ShapeSet, canvas: _Canvas, clip: bool) -> None:
         if not len(shapes.spheres):
@@ -362,9 +387,19 @@ class _ShapeDrawer:
         centres = self._to_camera(shapes.spheres.centres)
         radii = shapes.spheres.radii
         spheres = _SpherePass(self.grid, centres, radii)
-        ids = shapes.sphere_ids.tolist()
-        for i, rect, check in self._visible(_sphere_rects(self.grid, centres, radii), clip):
-            canvas.composite(rect, spheres.hit(i, rect), ids[i], check)
+        shown, rects, checks = self._visible(_sphere_rects(self.grid, centres, radii), clip)
+        ids = shapes.sphere_ids
+        if self.compiled:
+            dc = spheres.dc.take(shown)
+            k = np.float32(spheres.k)[shown]
+            raster.composite_spheres(
+                canvas.depth, canvas.ids, rects, ids[shown].astype(np.int16), checks, _NEAR_F32,
+                dc.rows, dc.cols, k, *self.grid.norms,
+            )  # fmt: skip
+            canvas.touch(rects)
+            return
+        for i, rect, check in zip(shown.tolist(), rects.tolist(), checks.tolist(), strict=True):
+            canvas.composite(tuple(rect), spheres.hit(i, tuple(rect)), int(ids[i]), check)
 
     def _draw_segments(
         self, segments: Capsules, ids: NDArray[np.int16], rounded: bool, canvas: _Canvas, clip: bool
@@ -374,10 +409,18 @@ class _ShapeDrawer:
         a, b = self._to_camera(segments.a), self._to_camera(segments.b)
         radii = segments.radii
         prepared = _SegmentPass(self.grid, a, b, radii)
+        shown, rects, checks = self._visible(_capsule_rects(self.grid, a, b, radii), clip)
+        if self.compiled and rounded:
+            terms = prepared.compiled_terms(shown)
+            raster.composite_capsules(
+                canvas.depth, canvas.ids, rects, ids[shown].astype(np.int16), checks, _NEAR_F32,
+                *terms, *self.grid.norms,
+            )  # fmt: skip
+            canvas.touch(rects)
+            return
         hit = prepared.capsule_hit if rounded else prepared.cylinder_hit
-        id_list = ids.tolist()
-        for i, rect, check in self._visible(_capsule_rects(self.grid, a, b, radii), clip):
-            canvas.composite(rect, hit(i, rect), id_list[i], check)
+        for i, rect, check in zip(shown.tolist(), rects.tolist(), checks.tolist(), strict=True):
+            canvas.composite(tuple(rect), hit(i, tuple(rect)), int(ids[i]), check)
 
     def _draw_boxes(self, shapes: ShapeSet, canvas: _Canvas, clip: bool) -> None:
         boxes = shapes.boxes
@@ -387,7 +430,8 @@ class _ShapeDrawer:
         rotations = np.einsum("ij,njk->nik", self._rotation, boxes.rotations)
         half = boxes.half_extents
         ids = shapes.box_ids.tolist()
-        for i, rect, _ in self._visible(_box_rects(self.grid, centres, rotations, half), clip):
+        shown, rects, _ = self._visible(_box_rects(self.grid, centres, rotations, half), clip)
+        for i, rect in zip(shown.tolist(), map(tuple, rects.tolist()), strict=True):
             t = _hit_box(self.grid, rect, centres[i], rotations[i], half[i].tolist())
             # A camera inside a box sees through it: only hits ahead count.
             canvas.composite(rect, t, ids[i], True)
@@ -409,14 +453,15 @@ def _blank(camera: CameraSpec) -> _Canvas:
 
 
 def render_full(
-    camera: CameraSpec, shapes: ShapeSet, clip: bool = False
+    camera: CameraSpec, shapes: ShapeSet, clip: bool = False, compiled: bool = False
 ) -> tuple[F32, NDArray[np.int16]]:
-    """Render `shapes` from scratch, by default testing every primitive on every pixel.
+    """Render `shapes` from scratch, by default testing every primitive on every pixel with
+    the NumPy formulation.
 
-    The slow reference for the cached, rectangle-clipped `DepthRenderer`.
+    The slow reference for the cached, rectangle-clipped, compiled `DepthRenderer`.
     """
     canvas = _blank(camera)
-    _ShapeDrawer(camera).draw(shapes, canvas, clip=clip)
+    _ShapeDrawer(camera, compiled).draw(shapes, canvas, clip=clip)
     return canvas.depth, canvas.ids
 
 
@@ -525,13 +570,15 @@ class DepthSensor:
 
     Noise is Gaussian with sigma(z) = a + b z^2; readings are lost outside the camera's range,
     on the farther side of depth jumps, and at random (`DepthNoise.dropout`). Holds work
-    buffers, so one instance serves one thread.
+    buffers, so one instance serves one thread. `compiled` picks `raster.depth_readings`
+    over the NumPy reference it is bit-identical to (the random draws are the same).
     """
 
-    def __init__(self, camera: CameraSpec, rng: np.random.Generator) -> None:
+    def __init__(self, camera: CameraSpec, rng: np.random.Generator, compiled: bool = True) -> None:
         if not isinstance(camera.noise, DepthNoise):
             raise ValueError(f"DepthSensor: {camera.camera_id} is not a depth camera")
         self.camera = camera
+        self.compiled = compiled
         self.noise: DepthNoise = camera.noise
         self._rng = rng
         shape = camera.intrinsics.shape
@@ -547,29 +594,48 @@ class DepthSensor:
 
     def measure(self, depth_m: F32, out: NDArray[np.uint16] | None = None) -> NDArray[np.uint16]:
         """The device frame (H, W) uint16 mm for an ideal depth image in metres."""
+        z = np.ascontiguousarray(depth_m, dtype=np.float32)
+        dropped = self._drops.draw()
+        # A random sign per frame doubles the distinct noise fields one bank yields.
+        sign = 1.0 if self._rng.random() < 0.5 else -1.0
+        normals = self._normals.draw()
+        if out is None:
+            out = np.empty(z.shape, dtype=np.uint16)
+        if self.compiled:
+            raster.depth_readings(z, dropped, normals, *self._reading_terms(sign), out)
+        else:
+            self._measure_reference(z, dropped, sign, normals, out)
+        return out
+
+    def _reading_terms(self, sign: float) -> tuple[np.float32, ...]:
+        """jump, range, and the noise and mm terms, rounded to float32 as NumPy does."""
+        noise, camera = self.noise, self.camera
+        terms = (noise.edge_jump_m, camera.min_range_m, camera.max_range_m,
+                 sign * noise.sigma_quad_per_m * 1000.0, sign * noise.sigma_const_m * 1000.0,
+                 1000.0, 0.5)  # fmt: skip
+        return tuple(np.float32(term) for term in terms)
+
+    def _measure_reference(
+        self, z: F32, dropped: NDArray[np.bool_], sign: float, normals: F32, out: NDArray[np.uint16]
+    ) -> None:
+        """The NumPy formulation `raster.depth_readings` is bit-identical to."""
         noise = self.noise
-        z = np.asarray(depth_m, dtype=np.float32)
         invalid, flag, work, scaled = self._invalid, self._flag, self._work, self._scaled
         # inf (no hit) turns into NaN on the way; those pixels are invalid and zeroed anyway.
         with np.errstate(invalid="ignore"):
-            np.copyto(invalid, self._drops.draw())
+            np.copyto(invalid, dropped)
             self._jumps.mark(z, invalid)
             invalid |= np.less(z, self.camera.min_range_m, out=flag)
             invalid |= np.greater(z, self.camera.max_range_m, out=flag)
-            # A random sign per frame doubles the distinct noise fields one bank yields.
-            sign = 1.0 if self._rng.random() < 0.5 else -1.0
             np.multiply(z, sign * noise.sigma_quad_per_m * 1000.0, out=work)
             work *= z
             work += sign * noise.sigma_const_m * 1000.0
-            work *= self._normals.draw()
+            work *= normals
             work += np.multiply(z, 1000.0, out=scaled)
             work += 0.5  # the cast below truncates: this rounds to the nearest millimetre
             np.copyto(work, 0.0, where=invalid)
             np.clip(work, 0.0, 65535.0, out=work)
-        if out is None:
-            return work.astype(np.uint16)
         np.copyto(out, work, casting="unsafe")
-        return out
 
 
 class ThermalSensor:

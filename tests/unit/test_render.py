@@ -276,6 +276,47 @@ def test_static_cache_plus_dynamic_equals_a_full_render(static, rig, renderers) 
         np.testing.assert_array_equal(ids[outside], renderers[camera_id].static_ids[outside])
 
 
+def random_primitives(rng: np.random.Generator, count: int) -> ShapeSet:
+    """Spheres and capsules around a camera at the origin looking along +x: overlapping,
+    grazing, straddling its plane, behind it, and ends on both sides of it."""
+    centres = rng.uniform([-1.0, -1.5, -1.5], [4.0, 1.5, 1.5], (count, 3))
+    ends = centres + rng.normal(0.0, 0.6, (count, 3))
+    radii = rng.uniform(0.01, 0.5, count)
+    return ShapeSet(
+        spheres=Spheres(centres, radii),
+        sphere_ids=1000 + np.arange(count),
+        capsules=Capsules(centres[::-1], ends, radii),
+        capsule_ids=2000 + np.arange(count),
+    )
+
+
+def test_compiled_kernels_draw_the_numpy_formulation_bit_for_bit() -> None:
+    # The closed-loop proof rests on this: perception sees the same depths either way.
+    camera = small_camera()
+    rng = np.random.default_rng(8)
+    drawn = 0
+    for _ in range(60):
+        shapes = random_primitives(rng, int(rng.integers(1, 12)))
+        compiled = render_full(camera, shapes, clip=True, compiled=True)
+        reference = render_full(camera, shapes, clip=True, compiled=False)
+        np.testing.assert_array_equal(compiled[0], reference[0])
+        np.testing.assert_array_equal(compiled[1], reference[1])
+        drawn += np.count_nonzero(compiled[1])
+    assert drawn > 60 * 80 * 60 * 0.2  # the scenes cover the image, not just a corner
+
+
+def test_compiled_depth_readings_equal_the_numpy_reference() -> None:
+    camera = small_camera()
+    rng = np.random.default_rng(9)
+    compiled = DepthSensor(camera, np.random.default_rng(4), compiled=True)
+    reference = DepthSensor(camera, np.random.default_rng(4), compiled=False)
+    for _ in range(20):
+        depth, _ = render_full(camera, random_primitives(rng, 6), clip=True, compiled=True)
+        got, expected = compiled.measure(depth), reference.measure(depth)
+        np.testing.assert_array_equal(got, expected)
+        assert 0 < np.count_nonzero(got) < got.size  # readings kept and readings lost
+
+
 def test_dynamic_objects_occlude_the_static_scene_and_not_the_reverse(rig, renderers) -> None:
     camera, renderer = rig["realsense"], renderers["realsense"]
     above_box, under_table = (0.45, -0.30, 0.30), (0.45, 0.30, -0.30)
