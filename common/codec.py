@@ -6,9 +6,9 @@ Layout of one sample::
 
 The header names the message type, carries the scalar fields, and describes each array
 (name, dtype, shape, units). Arrays follow in the order of the header, each starting on an
-8-byte boundary, little-endian. Decoding checks everything it can before building the model
-(magic, lengths, message type, dtype, shape, byte count, finiteness) and raises one typed
-error, `CodecError`, for every kind of bad input.
+8-byte boundary, little-endian. Decoding checks the magic, lengths, message type, dtypes and
+byte counts before building the model, whose validators check shapes and finiteness once;
+it raises one typed error, `CodecError`, for every kind of bad input.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import json
 import math
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -51,7 +52,7 @@ class ArraySpec:
     units: str = ""
     finite: bool = True
 
-    @property
+    @cached_property
     def numpy_dtype(self) -> np.dtype:
         return np.dtype(self.dtype).newbyteorder("<")
 
@@ -188,9 +189,8 @@ def _read_arrays(
         if offset + nbytes > len(data):
             raise CodecError(f"{name}: {nbytes} bytes announced, sample too short")
         array = np.frombuffer(data, dtype=spec.numpy_dtype, count=count, offset=offset)
-        array = array.reshape(shape)
-        spec.check(array)
-        arrays[name] = array
+        # Shape and finiteness are checked once, by the model's validator (`coerce`).
+        arrays[name] = array.reshape(shape)
         offset += nbytes + (-nbytes % _ALIGN)
     if offset != len(data):
         raise CodecError(f"sample is {len(data)} bytes, its header accounts for {offset}")
