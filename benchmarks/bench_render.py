@@ -3,6 +3,9 @@
 A frame-set is one frame of every camera of the default rig (kinect and realsense depth with
 sensor noise, thermal with noise) of a scene where a worker reaches into the parts boxes
 with a screwdriver in hand while the robot sweeps over them. The goal is 60 frame-sets/s.
+The same frames are then rendered with the NumPy formulation the compiled kernels of
+`services/workcell_sim/raster.py` replace: it prints their ratio and whether every frame
+of the two came out bit-identical.
 
     python benchmarks/bench_render.py --frames 600 --seed 1
 """
@@ -15,6 +18,7 @@ import one_core  # first: numpy on one thread, the repository importable
 
 
 import argparse
+import hashlib
 import time
 
 import numpy as np
@@ -103,14 +107,15 @@ def _frame_buffers(camera: CameraSpec) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return np.empty(shape, dtype=np.float32), np.empty(shape, dtype=np.int16), reading
 
 
-def run(frames: int, seed: int) -> tuple[dict[str, float], list[float]]:
-    """Render `frames` frame-sets: (seconds per stage summed over frames, seconds per set)."""
+def run(frames: int, seed: int, compiled: bool = True) -> tuple[dict[str, float], list[float], str]:
+    """Render `frames` frame-sets: (seconds per stage summed over frames, seconds per set,
+    a digest of every reading)."""
     layout = default_layout()
     static = build_static_scene(layout)
     rng = np.random.default_rng(seed)
     rig: tuple[CameraSpec, ...] = default_camera_rig()
-    renderers = {c.camera_id: DepthRenderer(c, static) for c in rig}
-    depth_sensors = {c.camera_id: DepthSensor(c, rng) for c in rig if c.kind == "depth"}
+    renderers = {c.camera_id: DepthRenderer(c, static, compiled) for c in rig}
+    depth_sensors = {c.camera_id: DepthSensor(c, rng, compiled) for c in rig if c.kind == "depth"}
     thermal_sensors = {c.camera_id: ThermalSensor(c, rng) for c in rig if c.kind == "thermal"}
     # Frames are reused between frame-sets, as a publisher that serialises each frame can.
     images = {c.camera_id: _frame_buffers(c) for c in rig}
@@ -118,6 +123,7 @@ def run(frames: int, seed: int) -> tuple[dict[str, float], list[float]]:
     totals.update({f"{c.camera_id}.render": 0.0 for c in rig})
     totals.update({f"{c.camera_id}.sensor": 0.0 for c in rig})
     per_set: list[float] = []
+    digest = hashlib.sha256()
     clock = time.perf_counter
     for frame in range(frames):
         start = clock()
@@ -137,10 +143,11 @@ def run(frames: int, seed: int) -> tuple[dict[str, float], list[float]]:
             done = clock()
             totals[f"{camera_id}.render"] += rendered - mark
             totals[f"{camera_id}.sensor"] += done - rendered
-            mark = done
+            digest.update(reading.tobytes())
+            mark = clock()
         totals["total"] += mark - start
         per_set.append(mark - start)
-    return totals, per_set
+    return totals, per_set, digest.hexdigest()
 
 
 def report(totals: dict[str, float], per_set: list[float]) -> str:
@@ -178,9 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     core = one_core.pin()
     print(f"pinned to core {core}" if core is not None else "core pinning unavailable")
     run(args.warmup, args.seed)
-    totals, per_set = run(args.frames, args.seed)
+    totals, per_set, digest = run(args.frames, args.seed)
     print(report(totals, per_set))
-    return 0
+    print("the NumPy formulation, on the same frames:")
+    run(args.warmup, args.seed, compiled=False)
+    totals_numpy, per_set_numpy, digest_numpy = run(args.frames, args.seed, compiled=False)
+    print(report(totals_numpy, per_set_numpy))
+    identical = "yes" if digest == digest_numpy else "NO"
+    speedup = totals_numpy["total"] / totals["total"]
+    print(f"compiled kernels against NumPy: {speedup:.2f}x; readings bit-identical: {identical}")
+    return 0 if digest == digest_numpy else 1
 
 
 if __name__ == "__main__":

@@ -469,13 +469,16 @@ class DepthRenderer:
     """Renders depth along the optical axis and object ids for one camera.
 
     The static scene is ray-cast once at construction; `render` draws only the frame's
-    dynamic shapes over a copy of that cache.
+    dynamic shapes over a copy of that cache. `compiled=False` draws with the NumPy
+    formulation instead (the same images, slower: for benchmarks and tests).
     """
 
-    def __init__(self, camera: CameraSpec, static_scene: StaticScene | ShapeSet) -> None:
+    def __init__(
+        self, camera: CameraSpec, static_scene: StaticScene | ShapeSet, compiled: bool = True
+    ) -> None:
         self.camera = camera
         shapes = static_scene.shapes if isinstance(static_scene, StaticScene) else static_scene
-        self._drawer = _ShapeDrawer(camera)
+        self._drawer = _ShapeDrawer(camera, compiled)
         canvas = _blank(camera)
         self._drawer.draw(shapes, canvas)
         canvas.depth.setflags(write=False)
