@@ -11,7 +11,8 @@ pose in the cell frame. Produces:
 - `pixels_to_cell_points`: those pixels as (N, 3) float32 points in the cell frame;
 - `voxel_downsample`: one point per occupied voxel.
 
-Pure numpy/opencv: no I/O besides `save`/`load`, no clock, no zenoh.
+Pure numpy/opencv and the compiled loops of `voxel_kernels`: no I/O besides `save`/`load`,
+no clock, no zenoh.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from common.camera import CameraIntrinsics
+from services.sensor_fusion import voxel_kernels
 
 FORMAT_NAME = "hrc-background-model"
 FORMAT_VERSION = 1
@@ -373,26 +375,28 @@ def voxel_keys(cells: NDArray[np.int64]) -> NDArray[np.int64]:
     return (shifted[0] << (2 * _KEY_BITS)) | (shifted[1] << _KEY_BITS) | shifted[2]
 
 
-def voxel_downsample(points: ArrayLike, voxel_m: float) -> F32:
+def voxel_downsample(points: ArrayLike, voxel_m: float, *, compiled: bool = True) -> F32:
     """One point per occupied voxel of edge `voxel_m`: the mean of its points, (M, 3) float32.
 
     Voxel (i, j, k) holds the points with floor(p / voxel_m) = (i, j, k); the output is sorted
     by (i, j, k), so equal inputs give equal outputs. Voxel indices must lie within +-2**20
-    (a kilometre at 1 mm voxels), else ValueError.
+    (a kilometre at 1 mm voxels), else ValueError. `compiled=False` computes the indices and
+    dense means with NumPy instead of `voxel_kernels` (bit-identical, slower: the reference).
     """
     if voxel_m <= 0:
         raise ValueError("voxel_downsample: voxel_m must be positive")
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = np.asarray(points)
+    p = p.astype(np.float64) if p.dtype not in (np.float32, np.float64) else p
+    p = np.ascontiguousarray(p.reshape(-1, 3))
     if len(p) == 0:
         return np.zeros((0, 3), dtype=np.float32)
+    cells, low, extent = _voxel_cells(p, voxel_m, compiled)
+    dense = int(np.prod(extent)) <= _DENSE_BINS_PER_POINT * max(len(p), 4096)
+    if dense and compiled:
+        return voxel_kernels.dense_voxel_means(p, cells, low, extent)
     # (3, N) rows: every reduction below then runs over contiguous memory, several times faster.
-    columns = np.ascontiguousarray(p.T)
-    cells = np.floor(columns / voxel_m).astype(np.int64)
-    if not np.all(np.abs(cells) < _KEY_HALF):
-        raise ValueError("voxel_downsample: points too far from the origin for this voxel size")
-    low = cells.min(axis=1)
-    extent = cells.max(axis=1) - low + 1
-    if int(np.prod(extent)) <= _DENSE_BINS_PER_POINT * max(len(p), 4096):
+    columns = np.ascontiguousarray(p.T, dtype=np.float64)
+    if dense:
         return _dense_voxel_means(columns, cells - low[:, None], extent)
     keys = voxel_keys(cells)
     # One sort and segment sums: a third of the cost of np.unique(return_inverse=True).
@@ -402,3 +406,21 @@ def voxel_downsample(points: ArrayLike, voxel_m: float) -> F32:
     sums = np.add.reduceat(columns[:, order], starts, axis=1)
     counts = np.diff(np.r_[starts, len(sorted_keys)])
     return np.ascontiguousarray((sums / counts).T, dtype=np.float32)
+
+
+def _voxel_cells(
+    points: NDArray, voxel_m: float, compiled: bool
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Voxel indices (3, N), their per-axis minimum and the extent of their grid."""
+    if compiled:
+        cells = np.empty((3, len(points)), dtype=np.int64)
+        low, high = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
+        within = voxel_kernels.voxel_cells(points, float(voxel_m), float(_KEY_HALF),
+                                           cells, low, high)  # fmt: skip
+    else:
+        cells = np.floor(points.T.astype(np.float64) / voxel_m).astype(np.int64)
+        within = bool(np.all(np.abs(cells) < _KEY_HALF))
+        low, high = cells.min(axis=1), cells.max(axis=1)
+    if not within:
+        raise ValueError("voxel_downsample: points too far from the origin for this voxel size")
+    return cells, low, high - low + 1

@@ -290,11 +290,31 @@ def test_voxel_downsample_paths_give_sorted_means(spread_m):
     np.testing.assert_allclose(result, expected, atol=1e-5)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compiled_voxel_downsample_equals_the_numpy_formulation_bit_for_bit(dtype):
+    # Perception's points, and so the closed-loop proof, must not change with the kernels.
+    rng = np.random.default_rng(6)
+    for spread_m in (0.05, 0.4, 1.5, 60.0):  # dense grids of every size, and the sorted path
+        points = (rng.normal(0.0, spread_m, size=(5000, 3)) + np.array([0.4, -0.3, 0.9])).astype(
+            dtype
+        )
+        points[:400] = points[3]
+        for voxel_m in (0.01, 0.02, 0.05):
+            compiled = voxel_downsample(points, voxel_m)
+            reference = voxel_downsample(points, voxel_m, compiled=False)
+            assert compiled.dtype == reference.dtype == np.float32
+            np.testing.assert_array_equal(compiled, reference)
+
+
 def test_voxel_downsample_edge_cases():
     assert voxel_downsample(np.zeros((0, 3)), 0.1).shape == (0, 3)
     single = voxel_downsample(np.array([[0.3, -0.2, 1.0]]), 0.1)
     np.testing.assert_allclose(single, [[0.3, -0.2, 1.0]], atol=1e-7)
     with pytest.raises(ValueError):
         voxel_downsample(np.zeros((2, 3)), 0.0)
+    for compiled in (True, False):
+        with pytest.raises(ValueError, match="too far"):
+            far = np.array([[0.0, 0.0, 0.0], [2000.0, 0.0, 0.0]])
+            voxel_downsample(far, 0.001, compiled=compiled)
     with pytest.raises(ValueError, match="too far"):
-        voxel_downsample(np.array([[0.0, 0.0, 0.0], [2000.0, 0.0, 0.0]]), 0.001)
+        voxel_downsample(np.array([[0.0, np.nan, 0.0]]), 0.01)
