@@ -2,8 +2,11 @@
 
 `DepthRenderer` ray-casts the static scene once per camera and caches its depth and id images.
 Each frame it draws only the moving primitives, each inside its screen-space bounding
-rectangle, and z-min composites them over a copy of the cache. Depth is the distance along
-the optical axis (metres, float32, inf where nothing is hit); ids are int16 (0 = nothing).
+rectangle, and z-min composites them over a copy of the cache. Spheres and capsules (the
+robot, the workers, the tools' shafts) are drawn by the compiled loops of `raster`, which
+are bit-identical to the NumPy formulation here; that formulation draws the other shapes
+and is the kernels' reference. Depth is the distance along the optical axis (metres,
+float32, inf where nothing is hit); ids are int16 (0 = nothing).
 
 Per-pixel rays have a unit optical-z component, d = (x_u, y_v, 1), so a ray parameter is the
 depth itself, and every dot product d . p splits into a column term x_u p_x plus a row term
@@ -346,9 +349,9 @@ class _Canvas:
 class _ShapeDrawer:
     """Draws shape sets as seen from one camera.
 
-    `compiled` draws spheres and capsules with the kernels of `raster`; otherwise with the
-    NumPy formulation they are bit-identical to (the reference, and for the shapes that have
-    no kernel: cylinders, boxes and planes, which only the static scene has in numbers).
+    `compiled` draws spheres and capsules with the kernels of `raster`, else with the NumPy
+    formulation they are bit-identical to; cylinders, boxes and planes (few, and but for the
+    tools' boxes static) always take the NumPy formulation.
     """
 
     def __init__(self, camera: CameraSpec, compiled: bool = True) -> None:
