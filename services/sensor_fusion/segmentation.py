@@ -392,8 +392,10 @@ def voxel_downsample(points: ArrayLike, voxel_m: float, *, compiled: bool = True
         return np.zeros((0, 3), dtype=np.float32)
     cells, low, extent = _voxel_cells(p, voxel_m, compiled)
     dense = int(np.prod(extent)) <= _DENSE_BINS_PER_POINT * max(len(p), 4096)
-    if dense and compiled:
+    if compiled and dense:
         return voxel_kernels.dense_voxel_means(p, cells, low, extent)
+    if compiled:
+        return voxel_kernels.sparse_voxel_means(p, cells, _KEY_BITS, _KEY_HALF)
     # (3, N) rows: every reduction below then runs over contiguous memory, several times faster.
     columns = np.ascontiguousarray(p.T, dtype=np.float64)
     if dense:

@@ -1,11 +1,12 @@
-"""Compiled loops of `segmentation.voxel_downsample`: voxel indices and dense voxel means.
+"""Compiled loops of `segmentation.voxel_downsample`: voxel indices and voxel means.
 
 `voxel_cells` is floor(p / voxel) per coordinate, in one pass that also finds the index
 range (and flags a point whose index is not finite or beyond +-limit). `dense_voxel_means`
-sums the points of each voxel of a dense (i, j, k) grid in input order and divides by the
-count, as `np.bincount` with weights does, so the means are bit-identical to the NumPy
-formulation they replace (`tests/unit/test_segmentation.py` holds them to it); the voxels
-come out in (i, j, k) order.
+(a compact cloud: a dense (i, j, k) grid) and `sparse_voxel_means` (a spread one: a hash of
+the voxel keys) sum the points of each voxel in input order and divide by the count, as
+`np.bincount` with weights and a stable sort with `np.add.reduceat` do, so the means are
+bit-identical to the NumPy formulation they replace (`tests/unit/test_segmentation.py`
+holds them to it); the voxels come out in (i, j, k) order.
 """
 
 from __future__ import annotations
@@ -81,4 +82,58 @@ def dense_voxel_means(points, cells, low, extent):  # pragma: no cover - compile
     for m in range(occupied):
         for axis in range(3):
             out[m, axis] = np.float32(sums[m, axis] / np.float64(counts[m]))
+    return out
+
+
+_EMPTY = np.int64(-1)
+_FIBONACCI = np.uint64(0x9E3779B97F4A7C15)  # 2**64 / golden ratio: spreads packed keys
+
+
+@numba.njit(
+    [types.float32[:, ::1](p, _CELLS_IN, types.int64, types.int64) for p in _POINTS],
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def sparse_voxel_means(points, cells, key_bits, key_half):  # pragma: no cover - compiled
+    """Mean point of every occupied voxel, float32 (M, 3) in (i, j, k) order, for clouds
+    whose voxels are too spread for a dense grid: voxels are found by an open-addressing hash
+    of their packed key (as `segmentation.voxel_keys` packs it), then sorted by key."""
+    n_points = points.shape[0]
+    bits = 1
+    while (1 << bits) < 2 * n_points:
+        bits += 1
+    mask = (1 << bits) - 1
+    shift = np.uint64(64 - bits)
+    table_keys = np.full(1 << bits, _EMPTY, np.int64)
+    table_slots = np.empty(1 << bits, np.int64)
+    keys = np.empty(n_points, np.int64)
+    counts = np.zeros(n_points, np.int64)
+    sums = np.zeros((n_points, 3), np.float64)
+    occupied = 0
+    for n in range(n_points):
+        key = (
+            ((cells[0, n] + key_half) << (2 * key_bits))
+            | ((cells[1, n] + key_half) << key_bits)
+            | (cells[2, n] + key_half)
+        )
+        h = np.int64((np.uint64(key) * _FIBONACCI) >> shift)
+        while table_keys[h] != _EMPTY and table_keys[h] != key:
+            h = (h + 1) & mask
+        if table_keys[h] == _EMPTY:
+            table_keys[h] = key
+            table_slots[h] = occupied
+            keys[occupied] = key
+            occupied += 1
+        m = table_slots[h]
+        counts[m] += 1
+        # Each voxel's sums in input order: the order a stable sort and reduceat add in.
+        for axis in range(3):
+            sums[m, axis] += np.float64(points[n, axis])
+    order = np.argsort(keys[:occupied])
+    out = np.empty((occupied, 3), np.float32)
+    for r in range(occupied):
+        m = order[r]
+        for axis in range(3):
+            out[r, axis] = np.float32(sums[m, axis] / np.float64(counts[m]))
     return out
