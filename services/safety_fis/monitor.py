@@ -176,10 +176,10 @@ class SafetyMonitor:
 
     def reaction_time_s(self) -> float:
         configured = self.config.separation.t_r
+        if not self.config.measured_latency:
+            return configured  # and no percentile on every decision
         measured = self.reaction_p99_s
-        if self.config.measured_latency and measured is not None:
-            return max(configured, measured)
-        return configured
+        return configured if measured is None else max(configured, measured)
 
     # -- decision ------------------------------------------------------------------------------
 

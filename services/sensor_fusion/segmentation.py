@@ -380,8 +380,8 @@ def voxel_downsample(points: ArrayLike, voxel_m: float, *, compiled: bool = True
 
     Voxel (i, j, k) holds the points with floor(p / voxel_m) = (i, j, k); the output is sorted
     by (i, j, k), so equal inputs give equal outputs. Voxel indices must lie within +-2**20
-    (a kilometre at 1 mm voxels), else ValueError. `compiled=False` computes the indices and
-    dense means with NumPy instead of `voxel_kernels` (bit-identical, slower: the reference).
+    (a kilometre at 1 mm voxels), else ValueError. `compiled=False` does it all with NumPy
+    instead of `voxel_kernels`: the reference the compiled loops are bit-identical to.
     """
     if voxel_m <= 0:
         raise ValueError("voxel_downsample: voxel_m must be positive")

@@ -32,13 +32,23 @@ _SPHERE_SIG = types.void(*_CANVAS, _F32_2D, _F32_2D, _F32_1D, _F32_2D, _F32_2D)
 _CAPSULE_SIG = types.void(*_CANVAS, *(_F32_2D,) * 6, *(_F32_1D,) * 5, _F32_2D, _F32_2D)
 
 
+@numba.njit(cache=True, nogil=True)
+def _inside(rect, shape):  # pragma: no cover - compiled
+    """The rectangle clamped to the image: the loops index without bounds checks, so a
+    rectangle is never trusted to lie inside (the bounds in `render` are already clamped)."""
+    height, width = shape
+    v0, v1 = max(rect[0], 0), min(rect[1], height)
+    u0, u1 = max(rect[2], 0), min(rect[3], width)
+    return v0, v1, u0, u1
+
+
 @numba.njit(_SPHERE_SIG, cache=True, nogil=True, error_model="numpy")
 def composite_spheres(
     depth, ids, rects, object_ids, check_ahead, near, dc_rows, dc_cols, k, dd, inv_dd
 ):  # pragma: no cover - compiled
     """Spheres: t = (d.c - sqrt((d.c)^2 - |d|^2 k)) / |d|^2, k = |c|^2 - r^2."""
     for i in range(rects.shape[0]):
-        v0, v1, u0, u1 = rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
+        v0, v1, u0, u1 = _inside(rects[i], depth.shape)
         k_i, object_id, check = k[i], object_ids[i], check_ahead[i]
         for v in range(v0, v1):
             row = dc_rows[i, v]
@@ -60,7 +70,7 @@ def composite_capsules(
     sphere on the hit's side (the quadratic of `render._SegmentPass`)."""
     zero = np.float32(0.0)
     for i in range(rects.shape[0]):
-        v0, v1, u0, u1 = rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
+        v0, v1, u0, u1 = _inside(rects[i], depth.shape)
         object_id, check = object_ids[i], check_ahead[i]
         baba_i, a_ba_i, qc_i, k_a_i, k_b_i = baba[i], a_ba[i], qc[i], k_a[i], k_b[i]
         for v in range(v0, v1):
