@@ -122,3 +122,78 @@ def depth_readings(
             work = here * quad * here + const
             work = work * normals[v, u] + here * scale + half
             out[v, u] = np.uint16(min(max(work, zero), top))
+
+
+# -- screen-space bounds (the formulas of `render._axis_extent` and its callers) -------------
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _extent(lateral, depth, radius, focal, centre, size):  # pragma: no cover - compiled
+    """[start, stop) along one image axis of a sphere ahead: `render._axis_extent`."""
+    rho = np.hypot(lateral, depth)
+    half = np.arcsin(min(max(radius / max(rho, 1e-12), 0.0), 1.0))
+    angle = np.arctan2(lateral, depth)
+    low = focal * np.tan(min(max(angle - half, -1.5), 1.5)) + centre
+    high = focal * np.tan(min(max(angle + half, -1.5), 1.5)) + centre
+    start = min(max(np.floor(low) - 1.0, 0.0), np.float64(size))
+    stop = min(max(np.floor(high) + 2.0, 0.0), np.float64(size))
+    return np.intp(start), np.intp(stop)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _sphere_rect(x, y, z, radius, grid, near, out):  # pragma: no cover - compiled
+    """One sphere's rectangle into `out` (4,); whether it lies wholly ahead."""
+    fx, cx, width, fy, cy, height = grid
+    ahead = z - radius > near
+    safe_z = z if ahead else 1.0
+    out[2], out[3] = _extent(x, safe_z, radius, fx, cx, width)
+    out[0], out[1] = _extent(y, safe_z, radius, fy, cy, height)
+    if not ahead:
+        out[0], out[1], out[2], out[3] = 0, np.intp(height), 0, np.intp(width)
+    if z + radius <= near:
+        out[:] = 0
+    return ahead
+
+
+_GRID = types.UniTuple(types.float64, 6)
+_F64_2D = types.Array(types.float64, 2, "C", readonly=True)
+_F64_1D = types.Array(types.float64, 1, "C", readonly=True)
+_RECTS_OUT = types.Array(types.intp, 2, "C")
+_AHEAD_OUT = types.Array(types.boolean, 1, "C")
+
+
+@numba.njit(
+    types.void(_F64_2D, _F64_1D, _GRID, types.float64, _RECTS_OUT, _AHEAD_OUT),
+    cache=True, nogil=True, error_model="numpy",
+)  # fmt: skip
+def sphere_rects(centres, radii, grid, near, rects, ahead):  # pragma: no cover - compiled
+    """`render._sphere_rects` for camera-frame spheres; grid = (fx, cx, width, fy, cy,
+    height)."""
+    for i in range(centres.shape[0]):
+        x, y, z = centres[i, 0], centres[i, 1], centres[i, 2]
+        ahead[i] = _sphere_rect(x, y, z, radii[i], grid, near, rects[i])
+
+
+@numba.njit(
+    types.void(_F64_2D, _F64_2D, _F64_1D, _GRID, types.float64, _RECTS_OUT, _AHEAD_OUT),
+    cache=True, nogil=True, error_model="numpy",
+)  # fmt: skip
+def capsule_rects(a, b, radii, grid, near, rects, ahead):  # pragma: no cover - compiled
+    """`render._capsule_rects`: the hull of the end spheres' rectangles."""
+    _, _, width, _, _, height = grid
+    end = np.empty(4, np.intp)
+    for i in range(a.shape[0]):
+        ahead_a = _sphere_rect(a[i, 0], a[i, 1], a[i, 2], radii[i], grid, near, rects[i])
+        ahead_b = _sphere_rect(b[i, 0], b[i, 1], b[i, 2], radii[i], grid, near, end)
+        rects[i, 0], rects[i, 1] = min(rects[i, 0], end[0]), max(rects[i, 1], end[1])
+        rects[i, 2], rects[i, 3] = min(rects[i, 2], end[2]), max(rects[i, 3], end[3])
+        ahead[i] = ahead_a and ahead_b
+        if not ahead[i]:
+            rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = (
+                0,
+                np.intp(height),
+                0,
+                np.intp(width),
+            )
+        if a[i, 2] + radii[i] <= near and b[i, 2] + radii[i] <= near:
+            rects[i, :] = 0

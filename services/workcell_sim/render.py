@@ -33,6 +33,7 @@ from services.workcell_sim.scene import ShapeSet, StaticScene
 
 F32 = NDArray[np.float32]
 Rect = tuple[int, int, int, int]  # rows v0:v1, columns u0:u1
+_Bounds = tuple[NDArray[np.intp], NDArray[np.bool_]]  # rectangles (N, 4), wholly ahead (N,)
 
 # Hits closer than this to the optical centre (and shapes wholly behind it) are ignored.
 NEAR_M = 1e-3
@@ -51,6 +52,11 @@ class _PixelGrid:
         self.dd = (1.0 + self.xs[None, :] ** 2 + self.ys[:, None] ** 2).astype(np.float32)
         self.inv_dd = (1.0 / self.dd).astype(np.float32)
         self.full: Rect = (0, k.height, 0, k.width)
+
+    @property
+    def bounds_terms(self) -> tuple[float, ...]:
+        """(fx, cx, width, fy, cy, height), as the compiled bounds take them."""
+        return (self.fx, self.cx, float(self.width), self.fy, self.cy, float(self.height))
 
     @property
     def norms(self) -> tuple[F32, F32]:
@@ -384,13 +390,31 @@ class _ShapeDrawer:
         shown = np.flatnonzero((rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2]))
         return shown, np.ascontiguousarray(rects[shown], dtype=np.intp), ~ahead[shown]
 
+    def _sphere_bounds(self, centres: FloatArray, radii: FloatArray) -> _Bounds:
+        if not self.compiled:
+            return _sphere_rects(self.grid, centres, radii)
+        rects, ahead = np.empty((len(radii), 4), dtype=np.intp), np.empty(len(radii), dtype=bool)
+        raster.sphere_rects(_f64(centres), _f64(radii), self.grid.bounds_terms, NEAR_M,
+                            rects, ahead)  # fmt: skip
+        return rects, ahead
+
+    def _capsule_bounds(
+        self, a: FloatArray, b: FloatArray, radii: FloatArray, rounded: bool
+    ) -> _Bounds:
+        if not (self.compiled and rounded):
+            return _capsule_rects(self.grid, a, b, radii)
+        rects, ahead = np.empty((len(radii), 4), dtype=np.intp), np.empty(len(radii), dtype=bool)
+        raster.capsule_rects(_f64(a), _f64(b), _f64(radii), self.grid.bounds_terms, NEAR_M,
+                             rects, ahead)  # fmt: skip
+        return rects, ahead
+
     def _draw_spheres(self, shapes: ShapeSet, canvas: _Canvas, clip: bool) -> None:
         if not len(shapes.spheres):
             return
         centres = self._to_camera(shapes.spheres.centres)
         radii = shapes.spheres.radii
         spheres = _SpherePass(self.grid, centres, radii)
-        shown, rects, checks = self._visible(_sphere_rects(self.grid, centres, radii), clip)
+        shown, rects, checks = self._visible(self._sphere_bounds(centres, radii), clip)
         ids = shapes.sphere_ids
         if self.compiled:
             dc = spheres.dc.take(shown)
@@ -412,7 +436,7 @@ class _ShapeDrawer:
         a, b = self._to_camera(segments.a), self._to_camera(segments.b)
         radii = segments.radii
         prepared = _SegmentPass(self.grid, a, b, radii)
-        shown, rects, checks = self._visible(_capsule_rects(self.grid, a, b, radii), clip)
+        shown, rects, checks = self._visible(self._capsule_bounds(a, b, radii, rounded), clip)
         if self.compiled and rounded:
             terms = prepared.compiled_terms(shown)
             raster.composite_capsules(
@@ -448,6 +472,10 @@ class _ShapeDrawer:
             strict=True,
         ):
             canvas.composite(full, _hit_plane(self.grid, full, point, normal), object_id, True)
+
+
+def _f64(values: FloatArray) -> NDArray[np.float64]:
+    return np.ascontiguousarray(values, dtype=np.float64)
 
 
 def _blank(camera: CameraSpec) -> _Canvas:
