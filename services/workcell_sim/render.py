@@ -398,10 +398,8 @@ class _ShapeDrawer:
                             rects, ahead)  # fmt: skip
         return rects, ahead
 
-    def _capsule_bounds(
-        self, a: FloatArray, b: FloatArray, radii: FloatArray, rounded: bool
-    ) -> _Bounds:
-        if not (self.compiled and rounded):
+    def _capsule_bounds(self, a: FloatArray, b: FloatArray, radii: FloatArray) -> _Bounds:
+        if not self.compiled:
             return _capsule_rects(self.grid, a, b, radii)
         rects, ahead = np.empty((len(radii), 4), dtype=np.intp), np.empty(len(radii), dtype=bool)
         raster.capsule_rects(_f64(a), _f64(b), _f64(radii), self.grid.bounds_terms, NEAR_M,
@@ -436,7 +434,7 @@ class _ShapeDrawer:
         a, b = self._to_camera(segments.a), self._to_camera(segments.b)
         radii = segments.radii
         prepared = _SegmentPass(self.grid, a, b, radii)
-        shown, rects, checks = self._visible(self._capsule_bounds(a, b, radii, rounded), clip)
+        shown, rects, checks = self._visible(self._capsule_bounds(a, b, radii), clip)
         if self.compiled and rounded:
             terms = prepared.compiled_terms(shown)
             raster.composite_capsules(
