@@ -140,6 +140,12 @@ def _extent(lateral, depth, radius, focal, centre, size):  # pragma: no cover - 
     return np.intp(start), np.intp(stop)
 
 
+@numba.njit(cache=True, nogil=True)
+def _whole_image(out, grid):  # pragma: no cover - compiled
+    """The rectangle (4,) of the whole image (rows, then columns)."""
+    out[0], out[1], out[2], out[3] = 0, np.intp(grid[5]), 0, np.intp(grid[2])
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _sphere_rect(x, y, z, radius, grid, near, out):  # pragma: no cover - compiled
     """One sphere's rectangle into `out` (4,); whether it lies wholly ahead."""
@@ -149,7 +155,7 @@ def _sphere_rect(x, y, z, radius, grid, near, out):  # pragma: no cover - compil
     out[2], out[3] = _extent(x, safe_z, radius, fx, cx, width)
     out[0], out[1] = _extent(y, safe_z, radius, fy, cy, height)
     if not ahead:
-        out[0], out[1], out[2], out[3] = 0, np.intp(height), 0, np.intp(width)
+        _whole_image(out, grid)
     if z + radius <= near:
         out[:] = 0
     return ahead
@@ -180,7 +186,6 @@ def sphere_rects(centres, radii, grid, near, rects, ahead):  # pragma: no cover 
 )  # fmt: skip
 def capsule_rects(a, b, radii, grid, near, rects, ahead):  # pragma: no cover - compiled
     """`render._capsule_rects`: the hull of the end spheres' rectangles."""
-    _, _, width, _, _, height = grid
     end = np.empty(4, np.intp)
     for i in range(a.shape[0]):
         ahead_a = _sphere_rect(a[i, 0], a[i, 1], a[i, 2], radii[i], grid, near, rects[i])
@@ -188,12 +193,7 @@ def capsule_rects(a, b, radii, grid, near, rects, ahead):  # pragma: no cover - 
         rects[i, 0], rects[i, 1] = min(rects[i, 0], end[0]), max(rects[i, 1], end[1])
         rects[i, 2], rects[i, 3] = min(rects[i, 2], end[2]), max(rects[i, 3], end[3])
         ahead[i] = ahead_a and ahead_b
-        if not ahead[i]:
-            rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = (
-                0,
-                np.intp(height),
-                0,
-                np.intp(width),
-            )
+        if not ahead[i]:  # one end ahead, the other not: the projection is unbounded
+            _whole_image(rects[i], grid)
         if a[i, 2] + radii[i] <= near and b[i, 2] + radii[i] <= near:
             rects[i, :] = 0
