@@ -80,24 +80,40 @@ class ThrottledLog:
 
 
 class LatestValue(Generic[M]):
-    """The newest sample of a stream; older unread samples are dropped and counted."""
+    """The newest sample of a stream; older unread samples are dropped and counted.
 
-    def __init__(self, name: str, counters: Counters) -> None:
+    With `by_capture`, newest means newest capture: a sample whose `source_stamp_ns` is older
+    than the one held (late, e.g. from a slower replica) is dropped and counted as
+    `out_of_order.<name>`, so that a decision never goes back to an older measurement.
+    """
+
+    def __init__(self, name: str, counters: Counters, by_capture: bool = False) -> None:
         self.name = name
         self._counters = counters
+        self._by_capture = by_capture
         self._lock = threading.Lock()
         self._value: M | None = None
         self._fresh = False
         self._received_at = 0.0
         self.arrived = threading.Event()
 
-    def put(self, value: M) -> None:
+    def put(self, value: M) -> bool:
+        """Hold `value` as the newest sample; False when it is dropped as out of order."""
         with self._lock:
+            held = self._value
+            if (
+                self._by_capture
+                and held is not None
+                and value.source_stamp_ns < held.source_stamp_ns
+            ):
+                self._counters.add(f"out_of_order.{self.name}")
+                return False
             if self._fresh:
                 self._counters.add(f"dropped.{self.name}")
             self._value, self._fresh = value, True
             self._received_at = time.monotonic()
         self.arrived.set()
+        return True
 
     def take(self) -> M | None:
         """The newest sample not taken yet, or None."""
@@ -244,17 +260,18 @@ class ServiceRuntime:
         model: type[M],
         name: str,
         on_message: Callable[[M], None] | None = None,
+        by_capture: bool = False,
     ) -> LatestValue[M]:
-        """Subscribe to a stream keeping only its newest sample.
+        """Subscribe to a stream keeping only its newest sample (by capture stamp with
+        `by_capture`: see `LatestValue`).
 
         `on_message`, when given, runs in zenoh's thread after the sample is stored: it must
         be short and must not block (e.g. set an event, or note a stamp).
         """
-        target: LatestValue[M] = LatestValue(name, self.counters)
+        target: LatestValue[M] = LatestValue(name, self.counters, by_capture)
 
         def deliver(message: M) -> None:
-            target.put(message)
-            if on_message is not None:
+            if target.put(message) and on_message is not None:
                 on_message(message)
 
         self._subscribe(key, model, name, deliver)

@@ -11,6 +11,9 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   eqs. 13-14), alpha comes from the fuzzy system on d_dot = -(v_H + v_R), p_R_dot . p_H_dot
   and the temperature, S is eq. 2 and k the C2 blend between S and nu*S.
 - constant: the ISO/TS 15066 baseline, S with the constant human speed and alpha = 1.
+  The fis mode takes this form too while the human speed is not yet measured (a Kalman
+  track just started or restarted: its velocity, 0 with a standard deviation of 1.6 m/s,
+  says nothing of how fast the person comes).
 - fail_safe (k = 0): no closest-point measurement yet, one older than its timeout or than
   T_R (S covers the person's motion for T_R after the capture, no longer), a stale robot
   state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
@@ -43,7 +46,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from common.regions import box_to_spheres_distance, region_bounds
 from services.safety_fis.fuzzy import RiskFactorFis
@@ -76,10 +79,16 @@ class MonitorConfig:
     # for this long of valid measurements, whoever is seen meanwhile: a worker does not
     # vanish beside the robot, perception lost them.
     lost_person_hold_s: float = 1.0
+    # A Kalman velocity less certain than this (standard deviation, m/s) is no measurement
+    # of the human speed: a track just started has 1.6 m/s, its first update about 0.75 m/s.
+    # S then takes the ISO/TS 15066 constant speed (eq. 1), not a speed of 0.
+    max_velocity_sigma: float = 1.0
 
     def __post_init__(self) -> None:
         if self.closest_timeout_s <= 0 or self.robot_state_timeout_s <= 0:
             raise ValueError("timeouts must be positive")
+        if not self.max_velocity_sigma > 0:
+            raise ValueError("max_velocity_sigma must be positive")
         if not (math.isfinite(self.lost_person_hold_s) and self.lost_person_hold_s >= 0):
             raise ValueError("lost_person_hold_s must be finite and not negative")
         if self.latency_window < 10:
@@ -100,6 +109,16 @@ class ClosestMeasurement:
     robot_point: FloatArray = field(default_factory=lambda: np.zeros(3))
     robot_velocity: FloatArray = field(default_factory=lambda: np.zeros(3))
     temperature_c: float | None = None
+    # The largest standard deviation of the human velocity's components (m/s); unknown
+    # (the default, or not finite) counts as a velocity not yet measured.
+    human_velocity_sigma: float = math.inf
+
+
+def velocity_sigma(covariance: ArrayLike) -> float:
+    """The largest standard deviation of the velocity in a 6x6 (position, velocity)
+    covariance; not finite when the covariance is not."""
+    variances = np.diagonal(np.asarray(covariance, dtype=np.float64))[3:6]
+    return math.sqrt(float(np.max(variances))) if np.all(variances >= 0) else math.nan
 
 
 @dataclass(frozen=True)
@@ -301,13 +320,16 @@ class SafetyMonitor:
         temperature = closest.temperature_c
         if temperature is None or not math.isfinite(temperature):
             temperature = self.config.unknown_temperature_c
-        if self.config.mode == "constant":
+        speed_known = closest.human_velocity_sigma <= self.config.max_velocity_sigma
+        if self.config.mode == "constant" or not speed_known:
             terms = constant_separation(distance, v_r, params)
         else:
             alpha = self._fis.alpha(d_dot, product, temperature)
             terms = protective_separation(v_h, v_r, alpha, params)
         k = speed_override(distance, terms.s, params.nu)
         reason = "clear" if k >= 1.0 else ("stop: d <= S" if k <= 0.0 else "slowing: d < nu*S")
+        if not speed_known and self.config.mode == "fis":
+            reason += " (human speed not yet tracked: the ISO constant speed)"
         return Decision(k, self.config.mode, reason, terms, distance, age, d_dot, product,
                         temperature)  # fmt: skip
 

@@ -35,6 +35,7 @@ from services.safety_fis.monitor import (
     RobotStatus,
     SafetyMonitor,
     horizon_s,
+    velocity_sigma,
 )
 from services.safety_fis.separation import SeparationParameters
 from services.safety_fis.settings import SafetyFisSettings
@@ -58,6 +59,7 @@ def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
         measured_latency=settings.measured_latency,
         lost_person_hold_s=settings.lost_person_hold_s,
         max_clock_skew_s=settings.max_clock_skew_s,
+        max_velocity_sigma=settings.max_velocity_sigma,
     )  # fmt: skip
 
 
@@ -69,6 +71,7 @@ def measurement(message: ClosestPoints) -> ClosestMeasurement:
         robot_point=np.asarray(message.robot_point),
         robot_velocity=np.asarray(message.robot_point_velocity),
         temperature_c=message.human_temperature_c,
+        human_velocity_sigma=velocity_sigma(message.tracked_covariance),
     )  # fmt: skip
 
 
@@ -82,8 +85,10 @@ class SafetyFis:
         # clock, so that while perception is silent (its background capture, a crash) the
         # simulator still hears a fail-safe override for every frame.
         self._wake = threading.Event()
+        # By capture: a late measurement (a slower replica's) never replaces a newer one.
         self._closest = runtime.latest(keys.closest(settings.cell), ClosestPoints, "closest",
-                                       on_message=lambda _: self._wake.set())  # fmt: skip
+                                       on_message=lambda _: self._wake.set(),
+                                       by_capture=True)  # fmt: skip
         self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state",
                                      on_message=self._note_applied)  # fmt: skip
         self._clock = None
@@ -91,7 +96,7 @@ class SafetyFis:
             self._clock = runtime.latest(keys.sim_clock(settings.cell), SimClock, "sim_clock",
                                          on_message=lambda _: self._wake.set())  # fmt: skip
         self._prediction = runtime.latest(keys.region_prediction(settings.cell), RegionPrediction,
-                                          "region_prediction")  # fmt: skip
+                                          "region_prediction", by_capture=True)  # fmt: skip
         self._model = sia5d()
         self._override_pub = runtime.publisher(keys.override(settings.cell), "override",
                                                express=True)  # fmt: skip

@@ -55,6 +55,14 @@ class SafetyFisSettings(ServiceSettings):
         description="A person lost from view within nu * S of the robot keeps it stopped this "
         "long (s).",
     )
+    max_velocity_sigma: float = Field(
+        MONITOR.max_velocity_sigma,
+        gt=0,
+        allow_inf_nan=False,
+        description="fis mode: a tracked human velocity less certain than this (standard "
+        "deviation, m/s; a new track's is 1.6) is not yet a measurement, and S takes the ISO "
+        "constant human speed (eq. 1) instead.",
+    )
     measured_latency: bool = Field(
         False,
         description="Use the measured p99 reaction time as T_R when it is larger than --t-r "

@@ -18,12 +18,14 @@ ROBOT = RobotStatus(stamp_s=10.0, stop_time_s=0.3)
 
 
 def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature=34.0,
-             capture_s=9.98):  # fmt: skip
-    # The human on the x axis at `distance` from the robot point at the origin.
+             capture_s=9.98, velocity_sigma=0.1):  # fmt: skip
+    # The human on the x axis at `distance` from the robot point at the origin, on a track
+    # that has measured their velocity (a standard deviation of 0.1 m/s).
     return ClosestMeasurement(
         capture_s=capture_s, present=True, distance_m=distance,
         human_point=np.array([distance, 0.0, 0.0]), human_velocity=np.array(v_h, float),
         robot_point=np.zeros(3), robot_velocity=np.array(v_r, float), temperature_c=temperature,
+        human_velocity_sigma=velocity_sigma,
     )  # fmt: skip
 
 

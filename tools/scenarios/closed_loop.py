@@ -27,7 +27,7 @@ out; the mannequin, coat rack and tools are in the cell or not, at random.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -43,6 +43,7 @@ from services.safety_fis.monitor import (
     MonitorConfig,
     RobotStatus,
     SafetyMonitor,
+    velocity_sigma,
 )
 from services.safety_fis.separation import (
     SeparationParameters,
@@ -138,10 +139,10 @@ class ClosedLoop:
         self.controller = SimulatedController(self.model, default_sia5d_task(self.model))
         self.governor = SpeedGovernor(config.stop_time_s, config.rise_rate_per_s)
         self.arbiter = OverrideArbiter(config.watchdog_timeout_s, int(0.1e9))
-        self.monitor = SafetyMonitor(
-            MonitorConfig(mode="constant" if mode == "constant" else "fis"),
-            _NoRisk() if mode == "floor" else None,
-        )
+        monitor_config = MonitorConfig(mode="constant" if mode == "constant" else "fis")
+        if mode == "floor":  # S at its floor on a new track too: an analysis, not a monitor
+            monitor_config = replace(monitor_config, max_velocity_sigma=math.inf)
+        self.monitor = SafetyMonitor(monitor_config, _NoRisk() if mode == "floor" else None)
         # The background: the empty cell with the robot at its initial pose (the worker and
         # the decoys are brought in later, as a service that starts first would see it).
         empty = Workcell(None, seed=seed + 1, decoys=False)
@@ -178,6 +179,7 @@ class ClosedLoop:
         return ClosestMeasurement(
             capture_s, True, max(0.0, pair.distance_m), tracked.position, tracked.velocity,
             pair.robot_point, v_robot, perception.closest_temperature_c,
+            velocity_sigma(tracked.covariance),
         )  # fmt: skip
 
     def advance(self, t0: float, t1: float) -> None:
