@@ -117,9 +117,10 @@ class RobotState(Message):
             raise ValueError("q and q_dot differ in length")
         if self.sphere_link.shape[0] != self.link_spheres.shape[0]:
             raise ValueError("one link index per sphere")
-        if self.sphere_link.size and not (
-            self.sphere_link.min() >= 0 and self.sphere_link.max() < len(self.link_names)
-        ):
+        # Without spheres no person is ever near the robot: perception would see nobody.
+        if self.link_spheres.shape[0] == 0:
+            raise ValueError("no link spheres: the robot's body is unknown")
+        if not (self.sphere_link.min() >= 0 and self.sphere_link.max() < len(self.link_names)):
             raise ValueError("sphere_link out of range of link_names")
         if (self.link_spheres[:, 3] < 0).any():
             raise ValueError("negative sphere radius")
