@@ -116,6 +116,10 @@ class PerceptionPipeline:
         self._ids = ClusterTracker(voxel_m=config.cluster_tolerance_m)
         self._tracker = ClosestPointTracker()
 
+    def add_camera(self, camera: DepthCamera) -> None:
+        """Take a camera's frames in from the next frame set on (one that came up late)."""
+        self.cameras[camera.camera_id] = camera
+
     def process(
         self,
         depth_mm: dict[str, NDArray[np.uint16]],

@@ -164,9 +164,14 @@ class SensorFusion:
                    and newest - self._frames[c].source_stamp_ns <= stale_ns}  # fmt: skip
         if waiting:
             return None
-        if missing:
-            self._runtime.counters.add("frame_sets_incomplete")
         self._last_set_ns = newest
+        if missing:
+            # Part of the cell unseen is missing sensor data: nothing is published, and the
+            # safety FIS, hearing no closest pair within its timeout, stops the robot.
+            self._runtime.counters.add("frame_sets_incomplete")
+            self._throttled.warning("incomplete", "no frame from %s in the set: no closest "
+                                    "pair published", ", ".join(sorted(missing)))  # fmt: skip
+            return None
         return members
 
     def _ready(self, frames: dict[str, DepthFrame]) -> bool:
@@ -183,6 +188,10 @@ class SensorFusion:
         ready = all(c in self._backgrounds for c in frames)
         if ready and self._pipeline is None:
             self._pipeline = self._build_pipeline()
+        elif ready:
+            for camera in frames.keys() - self._pipeline.cameras.keys():
+                log.info("camera %s joins the pipeline", camera)
+                self._pipeline.add_camera(self._depth_camera(camera))
         return ready and self._pipeline is not None
 
     def _background_path(self, camera: str) -> Path:
@@ -210,16 +219,15 @@ class SensorFusion:
         del self._capture[camera]
         log.info("background of %s fitted on %d frames, saved to %s", camera, len(frames), path)
 
+    def _depth_camera(self, camera: str) -> DepthCamera:
+        info = self._infos[camera]
+        return DepthCamera(
+            camera, CameraIntrinsics.from_camera_info(info),
+            np.asarray(info.pose_cell_from_camera), self._backgrounds[camera],
+        )  # fmt: skip
+
     def _build_pipeline(self) -> PerceptionPipeline:
-        cameras = {
-            c: DepthCamera(
-                c,
-                CameraIntrinsics.from_camera_info(self._infos[c]),
-                np.asarray(self._infos[c].pose_cell_from_camera),
-                self._backgrounds[c],
-            )
-            for c in self._backgrounds
-        }
+        cameras = {c: self._depth_camera(c) for c in self._backgrounds}
         thermal = self._infos.get(self._settings.thermal_camera)
         verdicts = VerdictBook()
         self._start_person_check(thermal, verdicts)

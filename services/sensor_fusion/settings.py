@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from common.settings import ServiceSettings
 
@@ -56,3 +56,10 @@ class SensorFusionSettings(ServiceSettings):
         description="Check at most one frame set per interval (s): verdicts last 2 s, and on a "
         "small machine the detector would otherwise compete with the safety path.",
     )
+
+    @field_validator("detector_weights")
+    @classmethod
+    def _weights_exist(cls, path: Path | None) -> Path | None:
+        if path is not None and not path.is_file():
+            raise ValueError(f"no weights file at {path}")
+        return path
