@@ -46,28 +46,51 @@ from tools.scenarios.report import (
 )
 
 
+class _Help(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """The description as written, every option with its default."""
+
+
+def _number(kind: type, low: float, strict: bool):
+    """An argparse type: a `kind` above `low` (at least `low` unless `strict`)."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (value > low if strict else value >= low) or value != value:
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low}: {text}")
+        return value
+
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m tools.scenarios", description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog="python -m tools.scenarios", description=__doc__, formatter_class=_Help,
     )  # fmt: skip
-    parser.add_argument("--seeds", type=int, default=50, help="scenarios (seeds first..)")
-    parser.add_argument("--first-seed", type=int, default=1)
+    parser.add_argument("--seeds", type=_number(int, 1, False), default=50,
+                        help="scenarios (seeds first..)")  # fmt: skip
+    parser.add_argument("--first-seed", type=_number(int, 0, False), default=1,
+                        help="the first seed")  # fmt: skip
     parser.add_argument("--modes", default="fis,constant",
                         help="comma-separated, from fis, constant, ideal (the bound: true "
                         "distance, S at its floor) and floor (perception, S at its floor: "
                         "an analysis, not a monitor)")  # fmt: skip
-    parser.add_argument("--duration", type=float, default=ScenarioConfig.duration_s,
-                        help="seconds per scenario")  # fmt: skip
-    parser.add_argument("--latency", type=float, default=ScenarioConfig.latency_s,
+    parser.add_argument("--duration", type=_number(float, 0.0, True),
+                        default=ScenarioConfig.duration_s, help="seconds per scenario")  # fmt: skip
+    parser.add_argument("--latency", type=_number(float, 0.0, False),
+                        default=ScenarioConfig.latency_s,
                         help="capture-to-applied latency of the loop (s)")  # fmt: skip
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes")
-    parser.add_argument("--out", type=Path, default=Path("out/scenarios"))
+    parser.add_argument("--jobs", type=_number(int, 1, False), default=os.cpu_count() or 1,
+                        help="processes")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=Path("out/scenarios"),
+                        help="folder of the journal (runs.jsonl), report and plots")  # fmt: skip
     parser.add_argument("--fresh", action="store_true",
                         help="run every scenario again: forget the journal of --out "
                         "(runs.jsonl), whose runs are otherwise taken up when the code and "
                         "settings are the same")  # fmt: skip
-    parser.add_argument("--reproduce", type=int, metavar="N",
+    parser.add_argument("--reproduce", type=_number(int, 1, False), metavar="N",
                         help="run N of the journal's runs again (whatever code made them: the "
                         "extremes first, then a random sample) and compare every metric; exit 1 "
                         "if any differs by more than rounding (relative 1e-9). Runs nothing "
@@ -78,8 +101,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
-    if args.seeds < 1 or not modes or any(m not in MODES for m in modes):
-        print(f"need --seeds >= 1 and --modes from {','.join(MODES)}", file=sys.stderr)
+    if not modes or any(m not in MODES for m in modes):
+        print(f"need --modes from {','.join(MODES)}", file=sys.stderr)
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
     if args.reproduce is not None:
