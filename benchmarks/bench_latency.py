@@ -10,12 +10,14 @@ messages carry (one machine, one clock):
 - frames sent -> closest published (sensor fusion: people and the closest pair out);
 - closest published -> override published (safety FIS);
 - override published -> applied (robot bridge, at its next 125 Hz control period);
-- capture -> applied, end to end, against the goal of 10 ms p99;
-- frames sent -> applied: what the services downstream of the cameras add.
+- frames sent -> applied: what the services downstream of the cameras add;
+- capture -> override published (the goal's measure) and capture -> applied, end to end
+  (the override in force at the robot), each against the goal of 10 ms p99.
 
 The capture stamp is the instant of the simulated world the frames show (taken before they
 are rendered), so the end-to-end figure includes the simulator's rendering. It also prints
-each process's share of a core over the measurement (the cell runs on 2 cores) and what the
+each process's share of a core over the measurement (the cell runs on 2 cores), the p50/p99
+of each service's unit of work from its status (since it started), and what the
 safety FIS and the robot bridge counted: their decisions by mode, and the control periods
 the bridge held the robot because the measurement in force was older than its T_R.
 
@@ -97,12 +99,14 @@ def _decode(model, sample):
 STAGES = ("capture", "frames sent", "closest published", "override published", "applied")
 
 
-def _hops(stamps: Stamps, start_ns: int) -> dict[str, list[float]]:
+def _hops(stamps: Stamps, start_ns: int, end_ns: int) -> dict[str, list[float]]:
+    """Each hop's times of the frame sets captured in [start_ns, end_ns)."""
     links = [f"{a} -> {b}" for a, b in itertools.pairwise(STAGES)]
     hops: dict[str, list[float]] = {link: [] for link in links}
     hops["frames sent -> applied"] = []
+    hops["capture -> override published"] = []
     hops["capture -> applied (end to end)"] = []
-    for capture in sorted(c for c in stamps.applied if c >= start_ns):
+    for capture in sorted(c for c in stamps.applied if start_ns <= c < end_ns):
         times = (capture, stamps.frames.get(capture), stamps.closest.get(capture),
                  stamps.override.get(capture), stamps.applied[capture])  # fmt: skip
         for link, (t_a, t_b) in zip(links, itertools.pairwise(times), strict=True):
@@ -110,6 +114,8 @@ def _hops(stamps: Stamps, start_ns: int) -> dict[str, list[float]]:
                 hops[link].append((t_b - t_a) / 1e6)
         if times[1] is not None:
             hops["frames sent -> applied"].append((times[-1] - times[1]) / 1e6)
+        if times[3] is not None:
+            hops["capture -> override published"].append((times[3] - capture) / 1e6)
         hops["capture -> applied (end to end)"].append((times[-1] - capture) / 1e6)
     return hops
 
@@ -129,6 +135,12 @@ def _row(name: str, values_ms: list[float]) -> str:
     v = np.array(values_ms)
     return (f"  {name:<40} p50 {np.percentile(v, 50):6.1f}  p99 {np.percentile(v, 99):6.1f}"
             f"  max {v.max():6.1f} ms  ({len(v)} samples)")  # fmt: skip
+
+
+def _work_times(status) -> str:
+    if status is None or status.processing_ms_p50 is None:
+        return ""
+    return f"   work p50 {status.processing_ms_p50:5.2f}  p99 {status.processing_ms_p99:5.2f} ms"
 
 
 SAFETY_COUNTERS = ("decisions.", "stops", "decision_errors", "measurement_expired_periods",
@@ -178,7 +190,8 @@ def main() -> int:
             cpu_start = {name: _cpu_s(pid) for name, pid in pids.items()}
             start_ns = time.time_ns()
             time.sleep(args.duration)
-            elapsed_s = (time.time_ns() - start_ns) / 1e9
+            end_ns = time.time_ns()
+            elapsed_s = (end_ns - start_ns) / 1e9
             cpu = {name: (_cpu_s(pid) - cpu_start[name]) / elapsed_s for name, pid in pids.items()}
             statuses = query_status(session, cell)
             for subscriber in subscribers:
@@ -186,24 +199,27 @@ def main() -> int:
             session.close()
         finally:
             supervisor.stop()
-    hops = _hops(stamps, start_ns)
+    hops = _hops(stamps, start_ns, end_ns)
     total = hops["capture -> applied (end to end)"]
     print(f"{len(total)} frame sets with an applied override over {elapsed_s:.0f} s "
           f"({len(total) / elapsed_s:.1f} Hz; every service its own process, realtime, "
           f"2 depth + 1 thermal at 30 Hz)")  # fmt: skip
     for name, values in hops.items():
         print(_row(name, values))
-    print(f"share of one core over the measurement (the machine has {os.cpu_count()}):")
+    print(
+        f"share of one core over the measurement (the machine has {os.cpu_count()}), "
+        "and the services' units of work (a frame set, a control period):"
+    )
+    work = {status.service: status for status in statuses}
     for name, share in cpu.items():
-        print(f"  {name:<16} {100 * share:5.1f} %")
+        print(f"  {name:<16} {100 * share:5.1f} %{_work_times(work.get(name))}")
     print(f"  {'all':<16} {100 * sum(cpu.values()):5.1f} %")
     _print_safety_counters(statuses)
-    if total:
-        p99 = float(np.percentile(total, 99))
-        print(
-            f"goal {GOAL_P99_MS} ms p99 end to end: ratio {GOAL_P99_MS / p99:.2f} "
-            f"({'met' if p99 <= GOAL_P99_MS else 'NOT met'})"
-        )
+    for name in ("capture -> override published", "capture -> applied (end to end)"):
+        if hops[name]:
+            p99 = float(np.percentile(hops[name], 99))
+            print(f"goal {GOAL_P99_MS} ms p99, {name}: ratio {GOAL_P99_MS / p99:.2f} "
+                  f"({'met' if p99 <= GOAL_P99_MS else 'NOT met'})")  # fmt: skip
     return 0
 
 
