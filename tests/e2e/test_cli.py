@@ -102,3 +102,20 @@ def test_predictor_training_counts_must_be_whole_and_positive(tmp_path, option, 
     result = _run("services.predictor", "train", str(tmp_path / "r.npz"), option, value)
     assert result.returncode == 2
     assert f"argument {option}" in result.stderr and "at least 1" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "message"),
+    [("--duration", "-5", "must be > 0.0"), ("--latency", "-1", "must be >= 0.0"),
+     ("--jobs", "0", "must be >= 1"), ("--seeds", "0", "must be >= 1"),
+     ("--duration", "soon", "not a number")],
+)  # fmt: skip
+def test_scenarios_refuse_what_would_simulate_nothing(tmp_path, option, value, message):
+    result = _run("tools.scenarios", option, value, "--out", str(tmp_path))
+    assert result.returncode == 2 and message in result.stderr
+    assert not (tmp_path / "runs.jsonl").exists()
+
+
+def test_sensor_fusion_refuses_missing_detector_weights(tmp_path):
+    result = _run("services.sensor_fusion", "--detector-weights", str(tmp_path / "none.pt"))
+    assert result.returncode == 2 and "no weights file at" in result.stderr

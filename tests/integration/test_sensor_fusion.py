@@ -2,21 +2,26 @@
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 
 import numpy as np
 
 from common import keys
-from common.messages import ClosestPoints, HumanClusters, SimTruth
+from common.messages import ClosestPoints, DepthFrame, HumanClusters, SimTruth
+from common.robot_model import sia5d
 from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS
 from services.sensor_fusion.service import SensorFusion
 from services.sensor_fusion.settings import SensorFusionSettings
-from services.workcell_sim.service import WorkcellSim
+from services.workcell_sim.service import WorkcellSim, camera_info
 from services.workcell_sim.settings import WorkcellSimSettings
+from services.workcell_sim.world import Workcell
 from tests.conftest import wait_for
+from tools.simcell import robot_geometry
 
 CELL = "sf1"
 
@@ -73,6 +78,78 @@ def test_people_found_and_the_closest_pair_matches_the_truth(isolated_session, t
         assert status.counters.get("published.closest", 0) >= 10
     finally:
         for runtime in runtimes.values():
+            runtime.close()
+        for thread in threads:
+            thread.join(10)
+
+
+class _Cameras:
+    """Publishes the empty cell's depth frames and camera info, as the simulator would, for
+    the cameras the test chooses, stamped now (rendering paces them)."""
+
+    def __init__(self, runtime: ServiceRuntime) -> None:
+        self.world = Workcell(None, seed=3)
+        self.specs = {s.camera_id: s for s in self.world.rig if s.kind == "depth"}
+        self.robot = robot_geometry(sia5d(), np.zeros(7))
+        self._runtime = runtime
+        self._pubs = {c: runtime.publisher(keys.depth(CELL, c), f"t_{c}") for c in self.specs}
+        self._info = {
+            c: runtime.publisher(keys.camera_info(CELL, c), f"ti_{c}") for c in self.specs
+        }
+        self.last_stamp_ns = 0
+
+    def announce(self, camera: str) -> None:
+        self._info[camera].put(camera_info(CELL, self.specs[camera], 1, time.time_ns()))
+
+    def send(self, cameras: tuple[str, ...]) -> None:
+        stamp = time.time_ns()
+        frames = self.world.step(stamp / 1e9, self.robot)
+        for camera in cameras:
+            pub = self._pubs[camera]
+            pub.put(DepthFrame(cell=CELL, seq=pub.next_seq(), stamp_ns=stamp, source_stamp_ns=stamp,
+                               camera=camera, depth_mm=frames.depth_mm[camera]))  # fmt: skip
+        self.last_stamp_ns = stamp
+
+
+def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
+    isolated_session, tmp_path, caplog
+):
+    common = {"cell": CELL, "mode": "peer"}
+    bridge_settings = RobotBridgeSettings(**common, instance="rb")
+    fusion_settings = SensorFusionSettings(**common, instance="sf", background_dir=tmp_path,
+                                           background_frames=5, detector=False)  # fmt: skip
+    session = isolated_session
+    runtimes = [ServiceRuntime("robot_bridge", bridge_settings, session=session),
+                ServiceRuntime("sensor_fusion", fusion_settings, session=session)]  # fmt: skip
+    nodes = [RobotBridge(runtimes[0], bridge_settings), SensorFusion(runtimes[1], fusion_settings)]
+    closest: list[ClosestPoints] = []
+    runtimes[1].subscribe(keys.closest(CELL), ClosestPoints, "probe_closest", closest.append)
+    cameras = _Cameras(runtimes[1])
+    threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
+    for thread in threads:
+        thread.start()
+    caplog.set_level(logging.INFO, logger="services.sensor_fusion.service")
+    try:
+        # Kinect alone: its background, then a closest pair (nobody there) per frame set.
+        cameras.announce("kinect")
+        wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20, "pairs from kinect")
+        # The RealSense comes up late: captured, then taken into the pipeline.
+        cameras.announce("realsense")
+        both = ("kinect", "realsense")
+        wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
+                 "the late camera joining")  # fmt: skip
+        joined_ns = cameras.last_stamp_ns
+        wait_for(lambda: cameras.send(both) or any(c.source_stamp_ns > joined_ns for c in closest),
+                 10, "pairs from both cameras")  # fmt: skip
+        # Kinect goes silent: once the RealSense's frames are past waiting for it, sets are
+        # incomplete and no closest pair is published (the safety FIS then stops the robot).
+        silent_from = cameras.last_stamp_ns
+        counters = runtimes[1].counters
+        wait_for(lambda: cameras.send(("realsense",)) or counters.snapshot().get(
+            "frame_sets_incomplete", 0) >= 5, 20, "incomplete frame sets")  # fmt: skip
+        assert not [c for c in closest if c.source_stamp_ns > silent_from]
+    finally:
+        for runtime in runtimes:
             runtime.close()
         for thread in threads:
             thread.join(10)

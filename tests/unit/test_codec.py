@@ -216,3 +216,13 @@ def test_forged_values_inside_a_valid_header_raise_only_codec_errors(data):
 
     with contextlib.suppress(CodecError):
         decode(type(message), _rewrite(payload, forge))
+
+
+def test_a_robot_state_without_link_spheres_is_refused():
+    # Perception measures people against the spheres: with none, nobody is ever near.
+    state = next(s for s in SAMPLES if isinstance(s, m.RobotState))
+    bodiless = m.RobotState.model_construct(**{
+        **dict(state), "link_spheres": np.zeros((0, 4)), "sphere_link": np.zeros(0, np.int16),
+    })  # fmt: skip
+    with pytest.raises(CodecError, match="no link spheres"):
+        decode(m.RobotState, encode(bodiless))

@@ -11,8 +11,10 @@ from services.safety_fis.monitor import (
     ReachPrediction,
     RobotStatus,
     SafetyMonitor,
+    velocity_sigma,
 )
 from services.safety_fis.separation import SeparationParameters
+from services.sensor_fusion.tracking import ClosestPointTracker
 
 ROBOT = RobotStatus(stamp_s=10.0, stop_time_s=0.3)
 
@@ -189,6 +191,28 @@ def test_constant_mode_is_the_iso_baseline():
     assert fresh.decide(_closest(distance=1.1, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 0.0
     fresh = SafetyMonitor(MonitorConfig(mode="constant"))
     assert fresh.decide(_closest(distance=2.5, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 1.0
+
+
+@pytest.mark.parametrize("sigma", [1.6, math.inf, math.nan])
+def test_a_new_track_takes_the_iso_speed_not_a_speed_of_0(sigma):
+    # A track that has just (re)started says v = 0 with its initial 1.6 m/s uncertainty: a
+    # hand 0.9 m away may be coming at 2 m/s, so S is the ISO form's, not its floor.
+    new = SafetyMonitor().decide(_closest(distance=0.9, velocity_sigma=sigma), ROBOT, 10.0)
+    iso = SafetyMonitor(MonitorConfig(mode="constant")).decide(_closest(distance=0.9), ROBOT, 10.0)
+    assert new.mode == "fis" and new.terms.s == pytest.approx(iso.terms.s)
+    assert new.terms.v_h == pytest.approx(1.6) and new.terms.alpha == 1.0 and new.k == 0.0
+    assert "human speed not yet tracked" in new.reason
+    tracked = SafetyMonitor().decide(_closest(distance=0.9, velocity_sigma=0.75), ROBOT, 10.0)
+    assert tracked.terms.s < 0.5 and tracked.k == 1.0 and "tracked" not in tracked.reason
+
+
+def test_velocity_sigma_of_a_new_and_of_an_updated_track():
+    tracker = ClosestPointTracker()
+    started = tracker.update(np.array([1.0, 0.0, 1.0]), 0.0, cluster_id=4)
+    assert velocity_sigma(started.covariance) == pytest.approx(1.6)
+    updated = tracker.update(np.array([0.95, 0.0, 1.0]), 1 / 30, cluster_id=4)
+    assert 0.1 < velocity_sigma(updated.covariance) < 1.0
+    assert math.isnan(velocity_sigma(np.full((6, 6), np.nan)))
 
 
 def test_fis_mode_slows_more_for_a_fast_approach_and_for_skin():
