@@ -17,6 +17,13 @@ from pathlib import Path
 from common.runtime import configure_logging
 
 
+def _host_port(text: str) -> str:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"not HOST:PORT: {text!r}")
+    return text
+
+
 def _demo(args: argparse.Namespace) -> int:
     from launcher.demo import run_demo
 
@@ -87,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(fn=_secrets)
     p = sub.add_parser("health", help="exit 0 when healthy (container health check)")
     group = p.add_mutually_exclusive_group(required=True)
-    group.add_argument("--tcp", metavar="HOST:PORT", help="check that a port accepts connections")
+    group.add_argument("--tcp", metavar="HOST:PORT", type=_host_port,
+                       help="check that a port accepts connections")  # fmt: skip
     group.add_argument("--service", help="check this host's instance of a service is alive")
     p.add_argument("--cell", help="the service's cell (default: HRC_CELL)")
     p.add_argument("--connect", help="router endpoint (default: HRC_CONNECT); the identity "

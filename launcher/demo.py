@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import shutil
 import signal
 import sys
 import time
@@ -34,11 +35,13 @@ from launcher.supervisor import (
     implemented_services,
     router_argv,
     service_argv,
+    warn_shared_variables,
 )
 
 log = logging.getLogger(__name__)
 IDENTITIES = (*ALL_SERVICES, "launcher")
 MISSING_STAGE_ISSUE = {"sensor_fusion": 3, "safety_fis": 4, "predictor": 5}
+SENSOR_FUSION_START_S = 60.0
 
 
 def start_cell(
@@ -49,7 +52,13 @@ def start_cell(
     supervisor = Supervisor(out_dir / "logs")
     dictionary = credentials.dictionary if credentials else None
     supervisor.start(ProcessSpec("router", router_argv(endpoint, dictionary), {}))
-    for service in implemented_services():
+    services = implemented_services()
+    warn_shared_variables(services)
+    # The simulator starts last, once sensor fusion is up: the background it captures from the
+    # first frames must be the empty cell, before the simulated worker walks in.
+    for service in sorted(services, key=lambda s: s == "workcell_sim"):
+        if service == "workcell_sim" and "sensor_fusion" in services:
+            _wait_for_sensor_fusion(endpoint, credentials, supervisor)
         extra = {
             "workcell_sim": ["--seed", str(seed)],
             "sensor_fusion": ["--background-dir", str(out_dir / "background")],
@@ -62,6 +71,16 @@ def start_cell(
             )
         )
     return supervisor, endpoint, credentials
+
+
+def _wait_for_sensor_fusion(endpoint: str, credentials, supervisor: Supervisor) -> None:
+    session = observer_session(endpoint, credentials)
+    try:
+        if not wait_alive(session, ("sensor_fusion",), SENSOR_FUSION_START_S, supervisor):
+            log.warning("sensor fusion not up after %.0f s: starting the simulator anyway "
+                        "(its background may show the worker)", SENSOR_FUSION_START_S)  # fmt: skip
+    finally:
+        session.close()
 
 
 def observer_session(endpoint: str, credentials: Credentials | None, timeout_s: float = 20.0):
@@ -158,6 +177,9 @@ class Progress:
 
 def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
+    # Every demo captures its background afresh (a model left by another run or version
+    # could show a person).
+    shutil.rmtree(out_dir / "background", ignore_errors=True)
     services = implemented_services()
     supervisor, endpoint, credentials = start_cell(out_dir, cell, seed, auth)
     interrupted = False
@@ -263,6 +285,8 @@ def build_summary(observer, statuses, codes, alive, services, duration_s, interr
         }
     distances = [d for _, d, _ in observer.truth_series if d is not None]
     summary["true_min_distance_m"] = round(min(distances), 3) if distances else None
+    moving = observer.true_distances_moving_m
+    summary["true_min_distance_moving_m"] = round(min(moving), 3) if moving else None
     summary["reaches_seen"] = sorted({r for _, _, r in observer.truth_series if r >= 0})
     summary["predictor"] = _predictor_summary(observer, statuses)
     return summary
@@ -302,9 +326,10 @@ def render_markdown(summary: dict) -> str:
         )
         if "safety_fis" in summary["stages_not_built_yet"]:
             lines.append("  (held still by its watchdog: no safety FIS, no override, no motion)")
-    lines.append(
-        f"Capture-to-override-applied latency: {summary.get('capture_to_override_applied_ms')}"
-    )
+    latency = summary.get("capture_to_override_applied_ms")
+    if isinstance(latency, dict):
+        latency = f"p50 {latency['p50']:.1f} ms, p99 {latency['p99']:.1f} ms"
+    lines.append(f"Capture-to-override-applied latency (measured overrides): {latency}")
     lines += [
         "",
         "| stream | received | rate Hz | latency p50 ms | p99 ms |",
@@ -320,9 +345,12 @@ def render_markdown(summary: dict) -> str:
         counts = ", ".join(f"{k} {v}" for k, v in sorted(published.items()))
         lines.append(f"Published by {instance}: {counts}")
     if robot.get("k_over_time"):
-        series = " ".join(f"{t:.0f}s:{k:.2f}" for t, k in robot["k_over_time"])
-        lines.append(f"Applied k over time: {series}")
-    lines.append(f"True minimum human-robot distance: {summary.get('true_min_distance_m')} m")
+        series = " ".join(f"{t:.1f}s:{k:.2f}" for t, k in robot["k_over_time"])
+        lines.append(f"Applied k over time (s from launch): {series}")
+    lines.append(
+        f"True minimum human-robot distance: {summary.get('true_min_distance_moving_m')} m "
+        f"while the robot moved, {summary.get('true_min_distance_m')} m at any time"
+    )
     if summary.get("perceived_distance_error_m"):
         e = summary["perceived_distance_error_m"]
         lines.append(f"Perceived vs true distance: |error| median {e['median']} m, "

@@ -63,6 +63,8 @@ class CellObserver:
         self.streams: dict[str, StreamStats] = defaultdict(StreamStats)
         self.k_series: list[tuple[float, float, int, str]] = []  # (t, applied k, cycle, mode)
         self.truth_series: list[tuple[float, float | None, int]] = []
+        # True distances while the robot moved (its newest state's applied k above 0).
+        self.true_distances_moving_m: list[float] = []
         self.override_latency_ms: list[float] = []
         self.latest_depth: dict[str, DepthFrame] = {}
         self.latest_thermal: dict[str, ThermalFrame] = {}
@@ -118,8 +120,11 @@ class CellObserver:
         with self._lock:
             self.k_series.append((t, state.applied_k, state.cycle, state.mode))
             # Counted once per override: at the first state that applies it.
+            # Only an override made on a measurement (its source a capture stamp of the
+            # frames): a fail-safe stop is stamped when it is made, its "latency" is none.
             source = state.override_source_stamp_ns
-            if source is not None and source != self._last_override_source:
+            if (source is not None and source != self._last_override_source
+                    and source in self._true_region):  # fmt: skip
                 self.override_latency_ms.append((state.stamp_ns - source) / 1e6)
             self._last_override_source = source
 
@@ -136,6 +141,8 @@ class CellObserver:
             if len(self._true_distance) > 600:  # keep the last 20 s
                 self._true_distance.pop(next(iter(self._true_distance)))
         with self._lock:
+            if truth.min_distance_m is not None and self.k_series and self.k_series[-1][1] > 0:
+                self.true_distances_moving_m.append(truth.min_distance_m)
             self.truth_series.append(
                 (time.monotonic() - self._start, truth.min_distance_m, truth.reaching_region)
             )

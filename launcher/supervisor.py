@@ -9,6 +9,7 @@ SIGTERM to all, waits, and kills what does not exit in time.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
 import os
 import secrets
@@ -31,6 +32,33 @@ REPO = Path(__file__).resolve().parents[1]
 def implemented_services() -> tuple[str, ...]:
     """The services of this checkout: those with a `__main__` module."""
     return tuple(s for s in ALL_SERVICES if (REPO / "services" / s / "__main__.py").exists())
+
+
+def shared_variables(environ: dict[str, str], services: tuple[str, ...]) -> dict[str, list[str]]:
+    """The HRC_* variables set in `environ` that more than one of `services` reads, beyond
+    the connection settings all share: a value meant for one service reaches them all (e.g.
+    the predictor's HRC_ROBOT_STATE_TIMEOUT_S is also the safety FIS's stale-state stop)."""
+    from common.settings import ENV_PREFIX, ServiceSettings
+
+    common = set(ServiceSettings.model_fields)
+    readers: dict[str, list[str]] = {}
+    for service in services:
+        module = importlib.import_module(f"services.{service}.settings")
+        model = next(v for k, v in vars(module).items() if k.endswith("Settings")
+                     and isinstance(v, type) and issubclass(v, ServiceSettings)
+                     and v is not ServiceSettings)  # fmt: skip
+        for name in set(model.model_fields) - common:
+            variable = ENV_PREFIX + name.upper()
+            if variable in environ:
+                readers.setdefault(variable, []).append(service)
+    return {v: s for v, s in sorted(readers.items()) if len(s) > 1}
+
+
+def warn_shared_variables(services: tuple[str, ...]) -> None:
+    for variable, readers in shared_variables(dict(os.environ), services).items():
+        log.warning("%s is set, and %s read it alike: a value meant for one changes them "
+                    "all (give it in one service's --config file instead)", variable,
+                    " and ".join(readers))  # fmt: skip
 
 
 def free_port() -> int:

@@ -26,6 +26,8 @@ import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import zenoh  # noqa: E402
+
 from common.runtime import configure_logging, run_service  # noqa: E402
 from common.settings import load_settings  # noqa: E402
 from services.predictor.features import FeatureConfig  # noqa: E402
@@ -229,7 +231,8 @@ def _training_options(p: argparse.ArgumentParser) -> None:
         default=Path("out/predictor/cache"),
         help="frame tables of simulated recordings, reused between runs",
     )
-    p.add_argument("--log-level", default="WARNING")
+    p.add_argument("--log-level", default="WARNING", type=str.upper,
+                   choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
 
 
 def offline(argv: list[str]) -> int:
@@ -245,6 +248,9 @@ def offline(argv: list[str]) -> int:
     except (FileNotFoundError, ValueError) as error:
         print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except zenoh.ZError as error:
+        print(f"{PROG} {args.command}: error: cannot reach the router ({error})", file=sys.stderr)
+        return 1
 
 
 def service_features() -> FeatureConfig:

@@ -71,3 +71,12 @@ def test_bad_config_files_exit_2(tmp_path, capsys):
 def test_instance_default_is_a_valid_unique_chunk():
     a = ServiceSettings()
     assert a.instance.rsplit("-", 1)[1].isdigit()
+
+
+def test_variables_that_more_than_one_service_reads_are_found():
+    from launcher.supervisor import shared_variables
+
+    environ = {"HRC_ROBOT_STATE_TIMEOUT_S": "0.5", "HRC_CELL": "c", "HRC_SEED": "3"}
+    shared = shared_variables(environ, ("safety_fis", "predictor", "workcell_sim"))
+    # The connection settings are everyone's by design; the simulator alone reads its seed.
+    assert shared == {"HRC_ROBOT_STATE_TIMEOUT_S": ["safety_fis", "predictor"]}
