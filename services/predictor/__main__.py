@@ -22,6 +22,7 @@ exit_cleanly_on_signals()
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -58,7 +59,7 @@ def parser() -> argparse.ArgumentParser:
 
     record = commands.add_parser("record", help="record clusters and start marks from the bus")
     record.add_argument("--out", type=Path, required=True, help="recording file (.npz)")
-    record.add_argument("--duration", type=float, default=60.0, help="seconds to record")
+    record.add_argument("--duration", type=_seconds, default=60.0, help="seconds to record")
     record.add_argument(
         "--keyboard", action="store_true", help="mark starts by typing a region number and Enter"
     )
@@ -186,6 +187,17 @@ def _count(text: str, what: str) -> int:
     if count < 1:
         raise argparse.ArgumentTypeError(f"{what}: a whole number of at least 1, not {text!r}")
     return count
+
+
+def _seconds(text: str) -> float:
+    """A finite duration above 0 from the command line, or a usage error."""
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise argparse.ArgumentTypeError(f"seconds above 0, not {text!r}")
+    return seconds
 
 
 def _max_features(text: str) -> str | int:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from launcher.supervisor import free_port
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.e2e
@@ -92,6 +93,21 @@ def test_predictor_commands_fail_clearly(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"x")
     result = _run("services.predictor", "train", str(tmp_path / "bad.npz"))
     assert result.returncode == 2 and "cannot read a reach recording" in result.stderr
+    result = _run("services.predictor", "train", str(tmp_path / "bad.npz"), "--log-level", "LOUD")
+    assert result.returncode == 2 and "invalid choice" in result.stderr
+    out = str(tmp_path / "r.npz")
+    result = _run("services.predictor", "record", "--out", out, "--duration", "-1")
+    assert result.returncode == 2 and "seconds above 0" in result.stderr
+    nowhere = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    result = _run("services.predictor", "record", "--out", out, "--duration", "1",
+                  "--connect", nowhere)  # fmt: skip
+    assert result.returncode == 1 and "cannot reach the router" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_health_refuses_an_address_without_a_port():
+    result = _run("launcher", "health", "--tcp", "nonsense")
+    assert result.returncode == 2 and "not HOST:PORT" in result.stderr
 
 
 @pytest.mark.parametrize(
