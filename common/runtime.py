@@ -82,15 +82,18 @@ class ThrottledLog:
 class LatestValue(Generic[M]):
     """The newest sample of a stream; older unread samples are dropped and counted.
 
-    With `by_capture`, newest means newest capture: a sample whose `source_stamp_ns` is older
-    than the one held (late, e.g. from a slower replica) is dropped and counted as
-    `out_of_order.<name>`, so that a decision never goes back to an older measurement.
+    With `by_capture_s`, newest means newest capture for that long: a sample whose
+    `source_stamp_ns` is older than the one held (late, e.g. from a slower replica) is dropped
+    and counted as `out_of_order.<name>` while the held one arrived less than `by_capture_s`
+    ago, so that a decision never goes back to an older measurement. After that the stream
+    is taken as it comes again: a sample stamped ahead of its clock (a replica's clock out
+    of step, a restarted lockstep simulator) cannot shut out the correct ones for longer.
     """
 
-    def __init__(self, name: str, counters: Counters, by_capture: bool = False) -> None:
+    def __init__(self, name: str, counters: Counters, by_capture_s: float | None = None) -> None:
         self.name = name
         self._counters = counters
-        self._by_capture = by_capture
+        self._by_capture_s = by_capture_s
         self._lock = threading.Lock()
         self._value: M | None = None
         self._fresh = False
@@ -100,12 +103,7 @@ class LatestValue(Generic[M]):
     def put(self, value: M) -> bool:
         """Hold `value` as the newest sample; False when it is dropped as out of order."""
         with self._lock:
-            held = self._value
-            if (
-                self._by_capture
-                and held is not None
-                and value.source_stamp_ns < held.source_stamp_ns
-            ):
+            if self._out_of_order(value):
                 self._counters.add(f"out_of_order.{self.name}")
                 return False
             if self._fresh:
@@ -114,6 +112,15 @@ class LatestValue(Generic[M]):
             self._received_at = time.monotonic()
         self.arrived.set()
         return True
+
+    def _out_of_order(self, value: M) -> bool:
+        held = self._value
+        return (
+            self._by_capture_s is not None
+            and held is not None
+            and value.source_stamp_ns < held.source_stamp_ns
+            and time.monotonic() - self._received_at < self._by_capture_s
+        )
 
     def take(self) -> M | None:
         """The newest sample not taken yet, or None."""
@@ -260,15 +267,15 @@ class ServiceRuntime:
         model: type[M],
         name: str,
         on_message: Callable[[M], None] | None = None,
-        by_capture: bool = False,
+        by_capture_s: float | None = None,
     ) -> LatestValue[M]:
         """Subscribe to a stream keeping only its newest sample (by capture stamp with
-        `by_capture`: see `LatestValue`).
+        `by_capture_s`: see `LatestValue`).
 
         `on_message`, when given, runs in zenoh's thread after the sample is stored: it must
         be short and must not block (e.g. set an event, or note a stamp).
         """
-        target: LatestValue[M] = LatestValue(name, self.counters, by_capture)
+        target: LatestValue[M] = LatestValue(name, self.counters, by_capture_s)
 
         def deliver(message: M) -> None:
             if target.put(message) and on_message is not None:

@@ -85,10 +85,12 @@ class SafetyFis:
         # clock, so that while perception is silent (its background capture, a crash) the
         # simulator still hears a fail-safe override for every frame.
         self._wake = threading.Event()
-        # By capture: a late measurement (a slower replica's) never replaces a newer one.
+        # By capture: a late measurement (a slower replica's) never replaces a newer one
+        # that is still fresh.
+        newest_for = settings.closest_timeout_s
         self._closest = runtime.latest(keys.closest(settings.cell), ClosestPoints, "closest",
                                        on_message=lambda _: self._wake.set(),
-                                       by_capture=True)  # fmt: skip
+                                       by_capture_s=newest_for)  # fmt: skip
         self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state",
                                      on_message=self._note_applied)  # fmt: skip
         self._clock = None
@@ -96,7 +98,8 @@ class SafetyFis:
             self._clock = runtime.latest(keys.sim_clock(settings.cell), SimClock, "sim_clock",
                                          on_message=lambda _: self._wake.set())  # fmt: skip
         self._prediction = runtime.latest(keys.region_prediction(settings.cell), RegionPrediction,
-                                          "region_prediction", by_capture=True)  # fmt: skip
+                                          "region_prediction",
+                                          by_capture_s=newest_for)  # fmt: skip
         self._model = sia5d()
         self._override_pub = runtime.publisher(keys.override(settings.cell), "override",
                                                express=True)  # fmt: skip

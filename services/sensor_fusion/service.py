@@ -15,6 +15,7 @@ recently shown to be something else is a person.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -55,8 +56,11 @@ from services.sensor_fusion.validation import VerdictBook
 
 log = logging.getLogger(__name__)
 SERVICE = "sensor_fusion"
-MAX_ROBOT_STATE_GAP_S = 0.1  # a robot state farther than this from the frames is too old
+# A robot state farther than this from the frames is too far off (the safety FIS's own
+# robot-state timeout): the robot's spheres would be where it was, not where it is.
+MAX_ROBOT_STATE_GAP_S = 0.05
 STALE_CAMERA_S = 0.5
+INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
 
 
 class SensorFusion:
@@ -77,6 +81,7 @@ class SensorFusion:
         self._backgrounds: dict[str, BackgroundModel] = {}
         self._pipeline: PerceptionPipeline | None = None
         self._last_set_ns = -1
+        self._info_asked_at = -math.inf
         self._arrived = threading.Event()
         self._model = sia5d()
         self._person_check: PersonCheckWorker | None = None
@@ -107,6 +112,7 @@ class SensorFusion:
             self._thermal = frame
 
     def _query_camera_info(self) -> None:
+        self._info_asked_at = time.monotonic()
         replies = self._runtime.session.get(keys.all_camera_info(self._settings.cell), timeout=2.0)
         for reply in replies:
             if reply.ok is None:
@@ -148,6 +154,17 @@ class SensorFusion:
 
     def _frame_set(self) -> dict[str, DepthFrame] | None:
         """The newest depth frames that belong together, once per frame set."""
+        unknown = self._frames.keys() - self._infos.keys()
+        if unknown:
+            # A camera sending frames without its info (a lost info message) is a camera
+            # whose view cannot be used: nothing is published until its info comes.
+            self._runtime.counters.add("frame_sets_without_camera_info")
+            self._throttled.warning("no_info", "frames from %s without camera info: no "
+                                    "closest pair published, asking again",
+                                    ", ".join(sorted(unknown)))  # fmt: skip
+            if time.monotonic() - self._info_asked_at > INFO_RETRY_S:
+                self._query_camera_info()
+            return None
         frames = {c: f for c, f in self._frames.items() if c in self._depth_cameras()}
         if not frames:
             return None
@@ -345,6 +362,7 @@ class SensorFusion:
         return {
             "cameras": ",".join(self._depth_cameras()),
             "backgrounds": ",".join(sorted(self._backgrounds)),
+            "pipeline_cameras": ",".join(sorted(self._pipeline.cameras if self._pipeline else ())),
             "detector_frames_checked": None if check is None else check.checked,
         }
 

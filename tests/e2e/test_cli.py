@@ -122,9 +122,9 @@ def test_predictor_training_counts_must_be_whole_and_positive(tmp_path, option, 
 
 @pytest.mark.parametrize(
     ("option", "value", "message"),
-    [("--duration", "-5", "must be > 0.0"), ("--latency", "-1", "must be >= 0.0"),
-     ("--jobs", "0", "must be >= 1"), ("--seeds", "0", "must be >= 1"),
-     ("--duration", "soon", "not a number")],
+    [("--duration", "-5", "number > 0.0"), ("--latency", "-1", "number >= 0.0"),
+     ("--jobs", "0", "number >= 1"), ("--seeds", "0", "number >= 1"),
+     ("--duration", "soon", "not a number"), ("--duration", "inf", "finite number")],
 )  # fmt: skip
 def test_scenarios_refuse_what_would_simulate_nothing(tmp_path, option, value, message):
     result = _run("tools.scenarios", option, value, "--out", str(tmp_path))

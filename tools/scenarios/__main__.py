@@ -28,6 +28,7 @@ that differ only in their last digits, relative 1e-9, are the same run rounded o
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -58,8 +59,10 @@ def _number(kind: type, low: float, strict: bool):
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (value > low if strict else value >= low) or value != value:
-            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low}: {text}")
+        if not (value > low if strict else value >= low) or not math.isfinite(value):
+            raise argparse.ArgumentTypeError(
+                f"must be a finite number {'>' if strict else '>='} {low}: {text}"
+            )
         return value
 
     return parse
