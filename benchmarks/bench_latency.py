@@ -11,8 +11,10 @@ messages carry (one machine, one clock):
 - closest published -> override published (safety FIS);
 - override published -> applied (robot bridge, at its next 125 Hz control period);
 - frames sent -> applied: what the services downstream of the cameras add;
-- capture -> override published (the goal's measure) and capture -> applied, end to end
-  (the override in force at the robot), each against the goal of 10 ms p99.
+- capture -> override published, and capture -> applied, end to end (the override in force
+  at the robot: the latency that counts, DESIGN.md), against the goal of 10 ms p99.
+
+Only overrides made on a measurement count (a fail-safe stop is stamped when it is made).
 
 The capture stamp is the instant of the simulated world the frames show (taken before they
 are rendered), so the end-to-end figure includes the simulator's rendering. It also prints
@@ -106,7 +108,9 @@ def _hops(stamps: Stamps, start_ns: int, end_ns: int) -> dict[str, list[float]]:
     hops["frames sent -> applied"] = []
     hops["capture -> override published"] = []
     hops["capture -> applied (end to end)"] = []
-    for capture in sorted(c for c in stamps.applied if start_ns <= c < end_ns):
+    # Overrides made on a measurement only: a fail-safe stop's source is its decision time.
+    made = [c for c in stamps.applied if start_ns <= c < end_ns and c in stamps.override]
+    for capture in sorted(made):
         times = (capture, stamps.frames.get(capture), stamps.closest.get(capture),
                  stamps.override.get(capture), stamps.applied[capture])  # fmt: skip
         for link, (t_a, t_b) in zip(links, itertools.pairwise(times), strict=True):
@@ -215,11 +219,10 @@ def main() -> int:
         print(f"  {name:<16} {100 * share:5.1f} %{_work_times(work.get(name))}")
     print(f"  {'all':<16} {100 * sum(cpu.values()):5.1f} %")
     _print_safety_counters(statuses)
-    for name in ("capture -> override published", "capture -> applied (end to end)"):
-        if hops[name]:
-            p99 = float(np.percentile(hops[name], 99))
-            print(f"goal {GOAL_P99_MS} ms p99, {name}: ratio {GOAL_P99_MS / p99:.2f} "
-                  f"({'met' if p99 <= GOAL_P99_MS else 'NOT met'})")  # fmt: skip
+    if total:
+        p99 = float(np.percentile(total, 99))
+        print(f"goal {GOAL_P99_MS} ms p99 capture -> applied: ratio {GOAL_P99_MS / p99:.2f} "
+              f"({'met' if p99 <= GOAL_P99_MS else 'NOT met'})")  # fmt: skip
     return 0
 
 

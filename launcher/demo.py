@@ -45,38 +45,50 @@ SENSOR_FUSION_START_S = 60.0
 
 
 def start_cell(
-    out_dir: Path, cell: str, seed: int, auth: bool, port: int | None = None
+    out_dir: Path,
+    cell: str,
+    seed: int,
+    auth: bool,
+    port: int | None = None,
+    stop: StopRequest | None = None,
 ) -> tuple[Supervisor, str, Credentials | None]:
+    """Start the router and every service; the simulator last, once sensor fusion is up (or
+    not at all when `stop` is requested meanwhile). On an error, what was started is stopped."""
     endpoint = f"tcp/127.0.0.1:{port or free_port()}"
     credentials = Credentials(out_dir / "secrets", IDENTITIES).write() if auth else None
     supervisor = Supervisor(out_dir / "logs")
     dictionary = credentials.dictionary if credentials else None
-    supervisor.start(ProcessSpec("router", router_argv(endpoint, dictionary), {}))
     services = implemented_services()
     warn_shared_variables(services)
-    # The simulator starts last, once sensor fusion is up: the background it captures from the
-    # first frames must be the empty cell, before the simulated worker walks in.
-    for service in sorted(services, key=lambda s: s == "workcell_sim"):
-        if service == "workcell_sim" and "sensor_fusion" in services:
-            _wait_for_sensor_fusion(endpoint, credentials, supervisor)
-        extra = {
-            "workcell_sim": ["--seed", str(seed)],
-            "sensor_fusion": ["--background-dir", str(out_dir / "background")],
-        }.get(service, [])
-        supervisor.start(
-            ProcessSpec(
-                service,
-                service_argv(service, cell, endpoint, extra),
-                identity_env(credentials, service),
-            )
-        )
+    try:
+        supervisor.start(ProcessSpec("router", router_argv(endpoint, dictionary), {}))
+        # The background sensor fusion captures from the first frames must be the empty
+        # cell, before the simulated worker walks in.
+        for service in sorted(services, key=lambda s: s == "workcell_sim"):
+            if service == "workcell_sim" and "sensor_fusion" in services:
+                _wait_for_sensor_fusion(endpoint, credentials, supervisor, stop)
+                if stop:
+                    break
+            extra = {
+                "workcell_sim": ["--seed", str(seed)],
+                "sensor_fusion": ["--background-dir", str(out_dir / "background")],
+            }.get(service, [])
+            spec = ProcessSpec(service, service_argv(service, cell, endpoint, extra),
+                               identity_env(credentials, service))  # fmt: skip
+            supervisor.start(spec)
+    except BaseException:
+        supervisor.stop()
+        raise
     return supervisor, endpoint, credentials
 
 
-def _wait_for_sensor_fusion(endpoint: str, credentials, supervisor: Supervisor) -> None:
+def _wait_for_sensor_fusion(
+    endpoint: str, credentials, supervisor: Supervisor, stop: StopRequest | None
+) -> None:
     session = observer_session(endpoint, credentials)
     try:
-        if not wait_alive(session, ("sensor_fusion",), SENSOR_FUSION_START_S, supervisor):
+        up = wait_alive(session, ("sensor_fusion",), SENSOR_FUSION_START_S, supervisor, stop)
+        if not up and not stop:
             log.warning("sensor fusion not up after %.0f s: starting the simulator anyway "
                         "(its background may show the worker)", SENSOR_FUSION_START_S)  # fmt: skip
     finally:
@@ -181,13 +193,14 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
     # could show a person).
     shutil.rmtree(out_dir / "background", ignore_errors=True)
     services = implemented_services()
-    supervisor, endpoint, credentials = start_cell(out_dir, cell, seed, auth)
     interrupted = False
     statuses = []
     alive: set[str] = set()
     observer = None
+    supervisor = None
     try:
         with StopRequest() as stop:
+            supervisor, endpoint, credentials = start_cell(out_dir, cell, seed, auth, stop=stop)
             session = observer_session(endpoint, credentials)
             observer = CellObserver(session, cell)
             alive = wait_alive(session, services, 60.0, supervisor, stop)
@@ -212,9 +225,9 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
         interrupted = True
         log.error("cannot reach the router (%s): see %s", exc, out_dir / "logs" / "router.log")
     finally:
-        codes = supervisor.stop()
+        codes = supervisor.stop() if supervisor is not None else {}
     summary = build_summary(observer, statuses, codes, alive, services, duration_s, interrupted)
-    summary["restarts"] = supervisor.restarts
+    summary["restarts"] = supervisor.restarts if supervisor is not None else {}
     write_outputs(out_dir, summary, observer)
     sys.stdout.write(render_markdown(summary))
     with contextlib.suppress(Exception):
@@ -225,9 +238,13 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
 
 
 def run_cell(out_dir: Path, cell: str, seed: int, auth: bool) -> int:
-    supervisor, endpoint, _ = start_cell(out_dir, cell, seed, auth, port=7447)
-    log.info("cell %s running on %s; Ctrl-C stops it", cell, endpoint)
-    with contextlib.suppress(KeyboardInterrupt), StopRequest() as stop:
+    with StopRequest() as stop:
+        try:
+            supervisor, endpoint, _ = start_cell(out_dir, cell, seed, auth, port=7447, stop=stop)
+        except zenoh.ZError as exc:
+            log.error("cannot reach the router (%s): see %s", exc, out_dir / "logs" / "router.log")
+            return 1
+        log.info("cell %s running on %s; Ctrl-C stops it", cell, endpoint)
         while not stop:
             supervisor.poll()
             time.sleep(0.5)

@@ -35,23 +35,24 @@ def implemented_services() -> tuple[str, ...]:
 
 
 def shared_variables(environ: dict[str, str], services: tuple[str, ...]) -> dict[str, list[str]]:
-    """The HRC_* variables set in `environ` that more than one of `services` reads, beyond
-    the connection settings all share: a value meant for one service reaches them all (e.g.
-    the predictor's HRC_ROBOT_STATE_TIMEOUT_S is also the safety FIS's stale-state stop)."""
+    """The HRC_* variables set in `environ` that several of `services` read with different
+    defaults: a value meant for one reaches them all (the predictor's
+    HRC_ROBOT_STATE_TIMEOUT_S, 0.5 s, is also the safety FIS's stale-state stop, 0.05 s).
+    Those with one default everywhere (HRC_CLOCK, the connection settings) are meant alike."""
     from common.settings import ENV_PREFIX, ServiceSettings
 
-    common = set(ServiceSettings.model_fields)
-    readers: dict[str, list[str]] = {}
+    readers: dict[str, dict[str, object]] = {}
     for service in services:
         module = importlib.import_module(f"services.{service}.settings")
         model = next(v for k, v in vars(module).items() if k.endswith("Settings")
                      and isinstance(v, type) and issubclass(v, ServiceSettings)
                      and v is not ServiceSettings)  # fmt: skip
-        for name in set(model.model_fields) - common:
+        for name, info in model.model_fields.items():
             variable = ENV_PREFIX + name.upper()
             if variable in environ:
-                readers.setdefault(variable, []).append(service)
-    return {v: s for v, s in sorted(readers.items()) if len(s) > 1}
+                readers.setdefault(variable, {})[service] = info.default
+    return {variable: list(defaults) for variable, defaults in sorted(readers.items())
+            if len(set(map(repr, defaults.values()))) > 1}  # fmt: skip
 
 
 def warn_shared_variables(services: tuple[str, ...]) -> None:

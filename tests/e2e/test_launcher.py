@@ -92,3 +92,22 @@ def test_short_demo_end_to_end(tmp_path):
     assert streams["safety/override"]["received"] > 10, "the safety FIS feeds the watchdog"
     assert "Published by safety_fis" in result.stdout
     assert (out / "timeline.png").exists() and (out / "kinect_depth.png").exists()
+
+
+def test_ctrl_c_while_the_cell_starts_stops_it_without_the_simulator(tmp_path):
+    out = tmp_path / "demo"
+    argv = [sys.executable, "-m", "launcher", "demo", "--duration", "600", "--out", str(out)]
+    demo = subprocess.Popen(argv, cwd=REPO, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)  # fmt: skip
+    try:
+        # The simulator waits for sensor fusion, which takes seconds to load its libraries.
+        wait_for(lambda: (out / "logs" / "sensor_fusion.log").exists(), 60, "fusion starting")
+        os.killpg(demo.pid, signal.SIGINT)
+        demo.communicate(timeout=60)
+    finally:
+        if demo.poll() is None:
+            os.killpg(demo.pid, signal.SIGKILL)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and demo.returncode == 1
+    assert not (out / "logs" / "workcell_sim.log").exists()
+    wait_for(lambda: _processes_of_group(demo.pid) == [], 10, "every process gone")

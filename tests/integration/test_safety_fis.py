@@ -161,3 +161,20 @@ def test_the_reaction_time_counts_decisions_on_measurements_not_fail_safe_stops(
     wait_for(lambda: fis_runtime.counters.get("decisions.fail_safe") > decided + 20,
              what="twenty more stops")  # fmt: skip
     assert details()["reaction_time_samples"] == samples
+
+
+def test_a_late_measurement_never_replaces_a_newer_one(cell):
+    publisher, overrides, _, fis_runtime = cell
+    newer = closest(1, 0.95)
+    # A slower replica's measurement of the frame before, nobody near: k would rise.
+    late = closest(2, 3.0).model_copy(
+        update={"source_stamp_ns": newer.source_stamp_ns - 33_000_000}
+    )
+    publisher.put(encode(newer))
+    wait_for(lambda: any(o.source_stamp_ns == newer.source_stamp_ns for o in overrides), 5,
+             "an override on the newer measurement")  # fmt: skip
+    publisher.put(encode(late))
+    counters = fis_runtime.counters
+    wait_for(lambda: counters.snapshot().get("out_of_order.closest", 0) == 1, 5, "the late one")
+    decided = {o.source_stamp_ns for o in overrides}
+    assert late.source_stamp_ns not in decided

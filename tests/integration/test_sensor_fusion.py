@@ -139,6 +139,7 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
         wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
                  "the late camera joining")  # fmt: skip
         joined_ns = cameras.last_stamp_ns
+        assert runtimes[1].status().details["pipeline_cameras"] == "kinect,realsense"
         wait_for(lambda: cameras.send(both) or any(c.source_stamp_ns > joined_ns for c in closest),
                  10, "pairs from both cameras")  # fmt: skip
         # Kinect goes silent: once the RealSense's frames are past waiting for it, sets are

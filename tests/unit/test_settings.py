@@ -76,7 +76,9 @@ def test_instance_default_is_a_valid_unique_chunk():
 def test_variables_that_more_than_one_service_reads_are_found():
     from launcher.supervisor import shared_variables
 
-    environ = {"HRC_ROBOT_STATE_TIMEOUT_S": "0.5", "HRC_CELL": "c", "HRC_SEED": "3"}
+    environ = {"HRC_ROBOT_STATE_TIMEOUT_S": "0.5", "HRC_CELL": "c", "HRC_SEED": "3",
+               "HRC_CLOCK": "lockstep"}  # fmt: skip
     shared = shared_variables(environ, ("safety_fis", "predictor", "workcell_sim"))
-    # The connection settings are everyone's by design; the simulator alone reads its seed.
+    # The connection settings and the clock are everyone's alike by design (one default);
+    # the simulator alone reads its seed.
     assert shared == {"HRC_ROBOT_STATE_TIMEOUT_S": ["safety_fis", "predictor"]}
