@@ -48,11 +48,16 @@ def _processes_of_group(pgid: int) -> list[int]:
     return [int(p) for p in result.stdout.split()]
 
 
+def _long_demo(out) -> subprocess.Popen:
+    """A demo running for 10 minutes (until the test's Ctrl-C), in its own process group."""
+    argv = [sys.executable, "-m", "launcher", "demo", "--duration", "600", "--out", str(out)]
+    return subprocess.Popen(argv, cwd=REPO, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)  # fmt: skip
+
+
 def test_demo_runs_writes_its_summary_and_stops_on_ctrl_c(tmp_path):
     out = tmp_path / "demo"
-    argv = [sys.executable, "-m", "launcher", "demo", "--duration", "600", "--out", str(out)]
-    demo = subprocess.Popen(argv, cwd=REPO, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)  # fmt: skip
+    demo = _long_demo(out)
     try:
         logs = [out / "logs" / f"{s}.log" for s in implemented_services()]
         # Until a process has its handlers (its first ~0.1 s) a signal simply kills it.
@@ -96,9 +101,7 @@ def test_short_demo_end_to_end(tmp_path):
 
 def test_ctrl_c_while_the_cell_starts_stops_it_without_the_simulator(tmp_path):
     out = tmp_path / "demo"
-    argv = [sys.executable, "-m", "launcher", "demo", "--duration", "600", "--out", str(out)]
-    demo = subprocess.Popen(argv, cwd=REPO, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)  # fmt: skip
+    demo = _long_demo(out)
     try:
         # The simulator waits for sensor fusion, which takes seconds to load its libraries.
         wait_for(lambda: (out / "logs" / "sensor_fusion.log").exists(), 60, "fusion starting")
