@@ -11,8 +11,9 @@ messages carry (one machine, one clock):
 - closest published -> override published (safety FIS);
 - override published -> applied (robot bridge, at its next 125 Hz control period);
 - frames sent -> applied: what the services downstream of the cameras add;
-- capture -> override published, and capture -> applied, end to end (the override in force
-  at the robot: the latency that counts, DESIGN.md), against the goal of 10 ms p99.
+- capture -> override published;
+- capture -> applied, end to end (the override in force at the robot: the latency that
+  counts, DESIGN.md), against the goal of 10 ms p99.
 
 Only overrides made on a measurement count (a fail-safe stop is stamped when it is made).
 
