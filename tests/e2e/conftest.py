@@ -29,6 +29,8 @@ class Cell:
     credentials: Credentials | None
     endpoint: str = ""
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+    # Closed at teardown too: an open session's callback thread would keep pytest from exiting.
+    sessions: list[zenoh.Session] = field(default_factory=list)
 
     def start(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> None:
         log = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115
@@ -65,7 +67,9 @@ class Cell:
         if self.credentials is not None:
             pw = password if password is not None else self.credentials.passwords[identity]
             config["transport"] = {"auth": {"usrpwd": {"user": identity, "password": pw}}}
-        return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+        session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
+        self.sessions.append(session)
+        return session
 
     def log(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text(errors="replace")
@@ -77,6 +81,9 @@ class Cell:
         return process.wait(timeout_s)
 
     def close(self) -> None:
+        for session in self.sessions:
+            if not session.is_closed():
+                session.close()
         for name in [n for n in self.processes if n != "router"] + ["router"]:
             process = self.processes.get(name)
             if process is not None and process.poll() is None:

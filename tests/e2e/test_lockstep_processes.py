@@ -14,6 +14,9 @@ from tests.conftest import wait_for
 
 pytestmark = pytest.mark.e2e
 STEPS = 60
+# The whole loop: at most 100 s simulated, stopped once the FIS made DECISIONS decisions.
+MAX_WHOLE_LOOP_STEPS = 3000
+DECISIONS = 10
 
 
 def test_lockstep_processes_advance_together_and_faster_than_real_time(secure_cell):
@@ -84,14 +87,27 @@ def test_the_whole_loop_in_lockstep_as_processes(secure_cell):
         alive = keys.alive_of_service(cell.cell, service)
         wait_for(lambda a=alive: any(r.ok for r in observer.liveliness().get(a, timeout=1)), 60,
                  f"{service} alive")  # fmt: skip
+    # The FIS answers every tick, fail-safe while sensor fusion still fits its background
+    # and warms up, so the simulator is not held back by it: it runs until the FIS has
+    # decided on measured frames (seconds on an idle machine, far longer on a loaded one).
     cell.start_service("workcell_sim", "--clock", "lockstep", "--seed", "4", "--max-steps",
-                       str(STEPS * 2), "--lockstep-await-override")  # fmt: skip
-    assert cell.processes["workcell_sim"].wait(300) == 0, cell.log("workcell_sim")
-    decided = [o for o in overrides if o.mode == "fis"]
-    assert decided, "the FIS decided on the frames" + cell.log("safety_fis")[-2000:]
+                       str(MAX_WHOLE_LOOP_STEPS), "--lockstep-await-override")  # fmt: skip
+    simulator = cell.processes["workcell_sim"]
+
+    def decided() -> list[SpeedOverride]:
+        return [o for o in list(overrides) if o.mode == "fis"]
+
+    def enough_or_ended() -> bool:
+        return len(decided()) >= DECISIONS or simulator.poll() is not None
+
+    wait_for(enough_or_ended, 600, "FIS decisions on measured frames")
+    assert len(decided()) >= DECISIONS, "the FIS decided on too few frames:\n" + "\n".join(
+        f"--- {service}\n{cell.log(service)[-1500:]}" for service in (*services, "workcell_sim")
+    )
+    assert cell.stop("workcell_sim") == 0, cell.log("workcell_sim")
     assert "lockstep: no override" not in cell.log("workcell_sim"), cell.log("workcell_sim")
     period_ns = round(1e9 / 30)
-    assert all(o.stamp_ns % period_ns == 0 for o in decided), "stamped on the sim clock"
+    assert all(o.stamp_ns % period_ns == 0 for o in decided()), "stamped on the sim clock"
     observer.close()
     for service in services:
         assert cell.stop(service) == 0
