@@ -193,13 +193,21 @@ class SensorFusion:
 
     def _ready(self, frames: dict[str, DepthFrame]) -> bool:
         """Whether every camera has a background; captures and saves the missing ones."""
-        for camera, frame in frames.items():
-            if camera in self._backgrounds:
-                continue
-            if self._load_background(camera, frame.depth_mm.shape):
-                continue
+        missing = [c for c, f in frames.items() if c not in self._backgrounds
+                   and not self._load_background(c, f.depth_mm.shape)]  # fmt: skip
+        if missing and self._pipeline is not None and self._someone_in_view(frames):
+            # A camera that comes up late fits its background on the live cell: a worker in
+            # it would become background, unseen by that camera from then on. Its capture
+            # starts again once the cameras already running see nobody.
+            for camera in missing:
+                self._capture[camera] = []
+            self._runtime.counters.add("background_captures_deferred")
+            self._throttled.warning("deferred", "someone in the cell: the background of %s "
+                                    "waits until it is empty", ", ".join(missing))  # fmt: skip
+            missing = []
+        for camera in missing:
             captured = self._capture.setdefault(camera, [])
-            captured.append(np.array(frame.depth_mm))
+            captured.append(np.array(frames[camera].depth_mm))
             if len(captured) >= self._settings.background_frames:
                 self._fit_background(camera, captured)
         ready = all(c in self._backgrounds for c in frames)
@@ -210,6 +218,19 @@ class SensorFusion:
                 log.info("camera %s joins the pipeline", camera)
                 self._pipeline.add_camera(self._depth_camera(camera))
         return ready and self._pipeline is not None
+
+    def _someone_in_view(self, frames: dict[str, DepthFrame]) -> bool:
+        """Whether the running cameras see a person candidate (or cannot tell: no robot state
+        to filter the robot out). Nothing is published: part of the cell is still unseen."""
+        oldest = min(f.source_stamp_ns for f in frames.values())
+        state = self._robot_state_near(oldest)
+        if state is None:
+            return True
+        result = self._pipeline.process(
+            {c: f.depth_mm for c, f in frames.items()},
+            np.asarray(state.link_spheres), np.asarray(state.sphere_link), oldest / 1e9,
+        )  # fmt: skip
+        return any(cluster.label != "not_person" for cluster in result.clusters)
 
     def _background_path(self, camera: str) -> Path:
         return self._settings.background_dir / self._settings.cell / f"{camera}.npz"

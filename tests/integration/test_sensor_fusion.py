@@ -17,6 +17,7 @@ from services.robot_bridge.settings import RobotBridgeSettings
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS
 from services.sensor_fusion.service import SensorFusion
 from services.sensor_fusion.settings import SensorFusionSettings
+from services.workcell_sim.motion import ProceduralEpisodes
 from services.workcell_sim.service import WorkcellSim, camera_info
 from services.workcell_sim.settings import WorkcellSimSettings
 from services.workcell_sim.world import Workcell
@@ -84,11 +85,14 @@ def test_people_found_and_the_closest_pair_matches_the_truth(isolated_session, t
 
 
 class _Cameras:
-    """Publishes the empty cell's depth frames and camera info, as the simulator would, for
-    the cameras the test chooses, stamped now (rendering paces them)."""
+    """Publishes the empty cell's depth frames (or, with `worker`, the cell with a worker at
+    the table) and camera info, as the simulator would, for the cameras the test chooses,
+    stamped now (rendering paces them)."""
 
     def __init__(self, runtime: ServiceRuntime) -> None:
         self.world = Workcell(None, seed=3)
+        self.occupied = Workcell(ProceduralEpisodes(3), seed=3)
+        self._occupied_frames = 0
         self.specs = {s.camera_id: s for s in self.world.rig if s.kind == "depth"}
         self.robot = robot_geometry(sia5d(), np.zeros(7))
         self._runtime = runtime
@@ -101,9 +105,14 @@ class _Cameras:
     def announce(self, camera: str) -> None:
         self._info[camera].put(camera_info(CELL, self.specs[camera], 1, time.time_ns()))
 
-    def send(self, cameras: tuple[str, ...]) -> None:
+    def send(self, cameras: tuple[str, ...], *, worker: bool = False) -> None:
         stamp = time.time_ns()
-        frames = self.world.step(stamp / 1e9, self.robot)
+        if worker:
+            # From 10 s into its episode the worker stands at the table.
+            self._occupied_frames += 1
+            frames = self.occupied.step(10.0 + self._occupied_frames / 30, self.robot)
+        else:
+            frames = self.world.step(stamp / 1e9, self.robot)
         for camera in cameras:
             pub = self._pubs[camera]
             pub.put(DepthFrame(cell=CELL, seq=pub.next_seq(), stamp_ns=stamp, source_stamp_ns=stamp,
@@ -149,6 +158,56 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
         wait_for(lambda: cameras.send(("realsense",)) or counters.snapshot().get(
             "frame_sets_incomplete", 0) >= 5, 20, "incomplete frame sets")  # fmt: skip
         assert not [c for c in closest if c.source_stamp_ns > silent_from]
+    finally:
+        for runtime in runtimes:
+            runtime.close()
+        for thread in threads:
+            thread.join(10)
+
+
+def test_a_late_camera_waits_for_an_empty_cell_to_fit_its_background(
+    isolated_session, tmp_path, caplog
+):
+    common = {"cell": CELL, "mode": "peer"}
+    bridge_settings = RobotBridgeSettings(**common, instance="rb")
+    fusion_settings = SensorFusionSettings(**common, instance="sf", background_dir=tmp_path,
+                                           background_frames=5, detector=False)  # fmt: skip
+    session = isolated_session
+    runtimes = [ServiceRuntime("robot_bridge", bridge_settings, session=session),
+                ServiceRuntime("sensor_fusion", fusion_settings, session=session)]  # fmt: skip
+    nodes = [RobotBridge(runtimes[0], bridge_settings), SensorFusion(runtimes[1], fusion_settings)]
+    closest: list[ClosestPoints] = []
+    runtimes[1].subscribe(keys.closest(CELL), ClosestPoints, "probe_closest", closest.append)
+    cameras = _Cameras(runtimes[1])
+    threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
+    for thread in threads:
+        thread.start()
+    caplog.set_level(logging.INFO, logger="services.sensor_fusion.service")
+    counters = runtimes[1].counters
+    try:
+        cameras.announce("kinect")
+        wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20, "pairs from kinect")
+        wait_for(lambda: cameras.send(("kinect",), worker=True) or closest[-1].present, 20,
+                 "the worker seen by kinect")  # fmt: skip
+        # The RealSense comes up while the worker is in the cell: its capture is put off, for
+        # many more frame sets than a background needs; meanwhile nothing is published.
+        cameras.announce("realsense")
+        announced_at = cameras.last_stamp_ns
+        both = ("kinect", "realsense")
+        wait_for(lambda: cameras.send(both, worker=True) or counters.snapshot().get(
+            "background_captures_deferred", 0) >= 3 * fusion_settings.background_frames, 30,
+            "captures put off")  # fmt: skip
+        occupied_until = cameras.last_stamp_ns
+        assert not (tmp_path / CELL / "realsense.npz").exists()
+        assert "camera realsense joins" not in caplog.text
+        assert not [c for c in closest if announced_at < c.source_stamp_ns <= occupied_until]
+        # Once the worker has left, the background is fitted on the empty cell.
+        wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
+                 "the late camera joining")  # fmt: skip
+        assert (tmp_path / CELL / "realsense.npz").exists()
+        wait_for(lambda: cameras.send(both) or any(c.source_stamp_ns > occupied_until
+                 for c in closest), 10, "pairs from both cameras")  # fmt: skip
+        assert all(not c.present for c in closest if c.source_stamp_ns > occupied_until)
     finally:
         for runtime in runtimes:
             runtime.close()
