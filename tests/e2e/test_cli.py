@@ -132,6 +132,11 @@ def test_scenarios_refuse_what_would_simulate_nothing(tmp_path, option, value, m
     assert not (tmp_path / "runs.jsonl").exists()
 
 
+def test_scenarios_reproduce_needs_runs_to_run_again(tmp_path):
+    result = _run("tools.scenarios", "--reproduce", "2", "--out", str(tmp_path))
+    assert result.returncode == 2 and "no runs with these settings" in result.stderr
+
+
 def test_sensor_fusion_refuses_missing_detector_weights(tmp_path):
     result = _run("services.sensor_fusion", "--detector-weights", str(tmp_path / "none.pt"))
     assert result.returncode == 2 and "no weights file at" in result.stderr

@@ -129,9 +129,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _reproduce(journal: Journal, count: int, jobs: int) -> int:
-    if count < 1 or not journal.entries():
-        print(f"need --reproduce >= 1 and runs with these settings in {journal.path}",
-              file=sys.stderr)  # fmt: skip
+    if not journal.entries():
+        print(f"no runs with these settings in {journal.path} to run again", file=sys.stderr)
         return 2
     runs = reproduce(journal, count, jobs, lambda d, t: print_progress(d, t, "again"))
     for run in runs:
