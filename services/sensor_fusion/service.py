@@ -186,10 +186,19 @@ class SensorFusion:
             # Part of the cell unseen is missing sensor data: nothing is published, and the
             # safety FIS, hearing no closest pair within its timeout, stops the robot.
             self._runtime.counters.add("frame_sets_incomplete")
-            self._throttled.warning("incomplete", "no frame from %s in the set: no closest "
-                                    "pair published", ", ".join(sorted(missing)))  # fmt: skip
+            self._throttled.warning("incomplete", "incomplete frame set (%s): no closest "
+                                    "pair published", self._silence(missing, newest))  # fmt: skip
             return None
         return members
+
+    def _silence(self, cameras: set[str], now_ns: int) -> str:
+        """How long each camera has been silent, for the log: a camera announced that never
+        sent a frame holds the robot stopped until it does."""
+        return ", ".join(
+            f"no frame yet from {c}" if c not in self._frames
+            else f"{c} silent for {(now_ns - self._frames[c].source_stamp_ns) / 1e9:.1f} s"
+            for c in sorted(cameras)
+        )  # fmt: skip
 
     def _ready(self, frames: dict[str, DepthFrame]) -> bool:
         """Whether every camera has a background; captures and saves the missing ones."""
@@ -396,4 +405,8 @@ class SensorFusion:
             )
         if not self._infos:
             notes.append("no camera info received yet")
+        never = [c for c in self._depth_cameras() if c not in self._frames]
+        if never and self._frames:
+            notes.append(f"no frame yet from {', '.join(never)}: no closest pair is published "
+                         "(the robot is held stopped) until it sends")  # fmt: skip
         return tuple(notes)

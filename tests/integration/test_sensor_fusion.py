@@ -142,8 +142,15 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
         # Kinect alone: its background, then a closest pair (nobody there) per frame set.
         cameras.announce("kinect")
         wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20, "pairs from kinect")
-        # The RealSense comes up late: captured, then taken into the pipeline.
+        # The RealSense is announced but sends nothing yet: nothing is published, and the
+        # status says which camera holds the robot stopped.
         cameras.announce("realsense")
+        announced_at = cameras.last_stamp_ns
+        wait_for(lambda: cameras.send(("kinect",)) or "no frame yet from realsense" in caplog.text,
+                 20, "the log naming the camera that sent nothing")  # fmt: skip
+        assert any("no frame yet from realsense" in note for note in runtimes[1].status().notes)
+        assert not [c for c in closest if c.source_stamp_ns > announced_at]
+        # Its frames come: captured, then taken into the pipeline.
         both = ("kinect", "realsense")
         wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
                  "the late camera joining")  # fmt: skip
@@ -155,8 +162,9 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
         # incomplete and no closest pair is published (the safety FIS then stops the robot).
         silent_from = cameras.last_stamp_ns
         counters = runtimes[1].counters
+        incomplete = counters.snapshot().get("frame_sets_incomplete", 0)
         wait_for(lambda: cameras.send(("realsense",)) or counters.snapshot().get(
-            "frame_sets_incomplete", 0) >= 5, 20, "incomplete frame sets")  # fmt: skip
+            "frame_sets_incomplete", 0) >= incomplete + 5, 20, "incomplete frame sets")  # fmt: skip
         assert not [c for c in closest if c.source_stamp_ns > silent_from]
     finally:
         for runtime in runtimes:
