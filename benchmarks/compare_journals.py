@@ -2,10 +2,11 @@
 
 When a change alters what the FIS computes but not the constant baseline (checked with
 `python -m tools.scenarios --out BASELINE --reproduce N`: the baseline's runs come back
-identical), only the FIS mode needs running again. This puts the new FIS runs (those of the
-code checked out, from --fis) beside the baseline's constant runs (any code, from
---baseline; their code digests are printed) on the seeds both hold, and prints the same
-aggregates and goal ratios as the scenario report.
+identical), only the FIS mode needs running again. This puts the FIS runs of --fis beside
+the baseline's constant runs of --baseline on the seeds both hold, and prints the same
+aggregates and goal ratios as the scenario report. Runs of any code are taken; the code
+digests of both are printed, and whether they are the code checked out's (if not,
+`--reproduce N` on a journal shows whether this code gives the same runs).
 
     python benchmarks/compare_journals.py \\
         --fis docs/reports/closed_loop/fis_1000_new_track \\
@@ -25,7 +26,7 @@ from collections import Counter
 from pathlib import Path
 
 from tools.scenarios.closed_loop import ScenarioConfig
-from tools.scenarios.report import Journal, summarise
+from tools.scenarios.report import Journal, code_digest, summarise
 
 
 def main() -> int:
@@ -37,23 +38,26 @@ def main() -> int:
                         help="folder of the journal with the constant-S runs")  # fmt: skip
     args = parser.parse_args()
     config = ScenarioConfig()
-    fis = {seed: r for (seed, mode), r in Journal(args.fis / "runs.jsonl", config).done().items()
-           if mode == "fis"}  # fmt: skip
-    baseline = {seed: (digest, r) for (seed, mode), (digest, r)
-                in Journal(args.baseline / "runs.jsonl", config).entries().items()
-                if mode == "constant"}  # fmt: skip
+    fis = _runs(args.fis, "fis", config)
+    baseline = _runs(args.baseline, "constant", config)
     seeds = sorted(fis.keys() & baseline.keys())
     if not seeds:
-        print("no seed has a FIS run of this code in --fis and a constant run in --baseline",
-              file=sys.stderr)  # fmt: skip
+        print("no seed has a FIS run in --fis and a constant run in --baseline", file=sys.stderr)
         return 2
-    digests = Counter(baseline[s][0] for s in seeds)
-    summary = summarise([r for s in seeds for r in (fis[s], baseline[s][1])], config)
-    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}): FIS runs of this code from "
-          f"{args.fis}, constant runs from {args.baseline} (code {dict(digests)})")  # fmt: skip
+    summary = summarise([run[s][1] for s in seeds for run in (fis, baseline)], config)
+    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}); this code is {code_digest()[:12]}")
+    for name, runs, folder in (("FIS", fis, args.fis), ("constant", baseline, args.baseline)):
+        digests = Counter(runs[s][0][:12] for s in seeds)
+        print(f"  {name} runs from {folder}, by code {dict(digests)}")
     print(json.dumps(summary, indent=2, default=str))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0
+
+
+def _runs(folder: Path, mode: str, config: ScenarioConfig) -> dict[int, tuple[str, object]]:
+    """The journal's runs of one mode by seed: (code digest, result), by any code."""
+    entries = Journal(folder / "runs.jsonl", config).entries().items()
+    return {seed: run for (seed, run_mode), run in entries if run_mode == mode}
 
 
 if __name__ == "__main__":
