@@ -45,10 +45,15 @@ def main() -> int:
         print("no seed has a FIS run in --fis and a constant run in --baseline", file=sys.stderr)
         return 2
     summary = summarise([run[s][1] for s in seeds for run in (fis, baseline)], config)
-    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}); this code is {code_digest()[:12]}")
+    this_code = code_digest()
+    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}); this code is {this_code[:12]}")
     for name, runs, folder in (("FIS", fis, args.fis), ("constant", baseline, args.baseline)):
         digests = Counter(runs[s][0][:12] for s in seeds)
         print(f"  {name} runs from {folder}, by code {dict(digests)}")
+    others = sum(fis[s][0] != this_code for s in seeds)
+    if others:
+        print(f"note: {others} of the FIS runs are not this code's; `python -m tools.scenarios "
+              f"--out {args.fis} --reproduce N` shows whether it gives the same runs")  # fmt: skip
     print(json.dumps(summary, indent=2, default=str))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0

@@ -78,6 +78,7 @@ class SensorFusion:
         self._thermal: ThermalFrame | None = None
         self._states: deque[RobotState] = deque(maxlen=64)
         self._capture: dict[str, list[np.ndarray]] = {}
+        self._deferred: dict[str, str] = {}  # camera -> why its background waits
         self._backgrounds: dict[str, BackgroundModel] = {}
         self._pipeline: PerceptionPipeline | None = None
         self._last_set_ns = -1
@@ -150,7 +151,7 @@ class SensorFusion:
             return self._process(frame_set)
 
     def _depth_cameras(self) -> list[str]:
-        return sorted(c for c, info in self._infos.items() if info.kind == "depth")
+        return sorted(c for c, info in list(self._infos.items()) if info.kind == "depth")
 
     def _frame_set(self) -> dict[str, DepthFrame] | None:
         """The newest depth frames that belong together, once per frame set."""
@@ -201,45 +202,60 @@ class SensorFusion:
         )  # fmt: skip
 
     def _ready(self, frames: dict[str, DepthFrame]) -> bool:
-        """Whether every camera has a background; captures and saves the missing ones."""
+        """Whether every camera of the set is in the pipeline; captures and fits the missing
+        backgrounds."""
         missing = [c for c, f in frames.items() if c not in self._backgrounds
                    and not self._load_background(c, f.depth_mm.shape)]  # fmt: skip
-        if missing and self._pipeline is not None and self._someone_in_view(frames):
-            # A camera that comes up late fits its background on the live cell: a worker in
-            # it would become background, unseen by that camera from then on. Its capture
-            # starts again once the cameras already running see nobody.
-            for camera in missing:
-                self._capture[camera] = []
-            self._runtime.counters.add("background_captures_deferred")
-            self._throttled.warning("deferred", "someone in the cell: the background of %s "
-                                    "waits until it is empty", ", ".join(missing))  # fmt: skip
-            missing = []
+        self._take_in_backgrounds()
+        checked = bool(missing) and self._pipeline is not None
+        if checked and self._wait_for_empty_cell(frames, missing):
+            return False
         for camera in missing:
             captured = self._capture.setdefault(camera, [])
             captured.append(np.array(frames[camera].depth_mm))
             if len(captured) >= self._settings.background_frames:
                 self._fit_background(camera, captured)
-        ready = all(c in self._backgrounds for c in frames)
-        if ready and self._pipeline is None:
-            self._pipeline = self._build_pipeline()
-        elif ready:
-            for camera in frames.keys() - self._pipeline.cameras.keys():
-                log.info("camera %s joins the pipeline", camera)
-                self._pipeline.add_camera(self._depth_camera(camera))
-        return ready and self._pipeline is not None
+        self._take_in_backgrounds()
+        # A set the check ran the pipeline on is not run again (its tracker would see dt = 0).
+        pipeline = self._pipeline
+        return not checked and pipeline is not None and all(c in pipeline.cameras for c in frames)
 
-    def _someone_in_view(self, frames: dict[str, DepthFrame]) -> bool:
-        """Whether the running cameras see a person candidate (or cannot tell: no robot state
-        to filter the robot out). Nothing is published: part of the cell is still unseen."""
-        oldest = min(f.source_stamp_ns for f in frames.values())
-        state = self._robot_state_near(oldest)
-        if state is None:
-            return True
-        result = self._pipeline.process(
-            {c: f.depth_mm for c, f in frames.items()},
-            np.asarray(state.link_spheres), np.asarray(state.sphere_link), oldest / 1e9,
-        )  # fmt: skip
-        return any(cluster.label != "not_person" for cluster in result.clusters)
+    def _take_in_backgrounds(self) -> None:
+        """The pipeline, from the first background on; a camera joins once it has one."""
+        if self._pipeline is None:
+            if self._backgrounds:
+                self._pipeline = self._build_pipeline()
+            return
+        for camera in self._backgrounds.keys() - self._pipeline.cameras.keys():
+            log.info("camera %s joins the pipeline", camera)
+            self._pipeline.add_camera(self._depth_camera(camera))
+
+    def _wait_for_empty_cell(self, frames: dict[str, DepthFrame], missing: list[str]) -> bool:
+        """Whether the missing backgrounds must wait: they would be fitted on the live cell (a
+        camera up late, a model lost on a restart), and a worker captured into one would be
+        unseen by that camera from then on. The cameras already running must see nobody; a
+        person seen by none of them is beyond this check."""
+        reason = self._reason_to_wait(frames)
+        self._deferred = {} if reason is None else dict.fromkeys(missing, reason)
+        if reason is None:
+            return False
+        for camera in missing:
+            self._capture[camera] = []
+        self._runtime.counters.add("frame_sets_background_deferred")
+        self._throttled.warning("deferred", "background of %s deferred: %s", ", ".join(missing),
+                                reason)  # fmt: skip
+        return True
+
+    def _reason_to_wait(self, frames: dict[str, DepthFrame]) -> str | None:
+        perceived = self._perceive(frames)
+        if perceived is None:
+            return "no robot state near the frames to tell the robot from a person"
+        result, _, stamp_ns, heat = perceived
+        self._submit_person_check(result, frames, heat, stamp_ns)
+        people = sum(cluster.label != "not_person" for cluster in result.clusters)
+        if not people:
+            return None
+        return f"{people} person candidate(s) seen by {', '.join(sorted(self._pipeline.cameras))}"
 
     def _background_path(self, camera: str) -> Path:
         return self._settings.background_dir / self._settings.cell / f"{camera}.npz"
@@ -304,7 +320,9 @@ class SensorFusion:
         best = min(states, key=lambda s: abs(s.stamp_ns - stamp_ns))
         return best if abs(best.stamp_ns - stamp_ns) <= MAX_ROBOT_STATE_GAP_S * 1e9 else None
 
-    def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
+    def _perceive(self, frames: dict[str, DepthFrame]):
+        """The pipeline's result on a frame set, with the robot state, stamp and heat it used;
+        None without a robot state close in time."""
         oldest = min(f.source_stamp_ns for f in frames.values())
         state = self._robot_state_near(oldest)
         if state is None:
@@ -319,6 +337,13 @@ class SensorFusion:
             {c: f.depth_mm for c, f in frames.items()},
             np.asarray(state.link_spheres), np.asarray(state.sphere_link), oldest / 1e9, heat,
         )  # fmt: skip
+        return result, state, oldest, heat
+
+    def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
+        perceived = self._perceive(frames)
+        if perceived is None:
+            return None
+        result, state, oldest, heat = perceived
         # The source stamp is the capture of the oldest camera frame used (latency is
         # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
         # The closest pair goes first: the safety FIS waits for it, the predictor does not.
@@ -397,12 +422,17 @@ class SensorFusion:
         }
 
     def _notes(self) -> tuple[str, ...]:
+        # Called from a query thread while the work loop and callbacks add keys: copies.
         notes = [self._detector_note] if self._detector_note else []
-        for camera, frames in self._capture.items():
-            notes.append(
-                f"capturing the background of {camera} ({len(frames)}/"
-                f"{self._settings.background_frames} frames): keep the cell empty"
-            )
+        deferred = dict(self._deferred)
+        needed = self._settings.background_frames
+        for camera, frames in list(self._capture.items()):
+            if camera in deferred:
+                notes.append(f"background of {camera} deferred: {deferred[camera]}; it is "
+                             "captured once the cameras already running see nobody")  # fmt: skip
+            else:
+                notes.append(f"capturing the background of {camera} ({len(frames)}/{needed} "
+                             "frames): keep the cell empty")  # fmt: skip
         if not self._infos:
             notes.append("no camera info received yet")
         never = [c for c in self._depth_cameras() if c not in self._frames]

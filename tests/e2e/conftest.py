@@ -81,9 +81,14 @@ class Cell:
         return process.wait(timeout_s)
 
     def close(self) -> None:
-        for session in self.sessions:
-            if not session.is_closed():
-                session.close()
+        try:
+            for session in self.sessions:
+                if not session.is_closed():
+                    session.close()
+        finally:
+            self._end_processes()
+
+    def _end_processes(self) -> None:
         for name in [n for n in self.processes if n != "router"] + ["router"]:
             process = self.processes.get(name)
             if process is not None and process.poll() is None:

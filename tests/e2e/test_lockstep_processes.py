@@ -14,9 +14,7 @@ from tests.conftest import wait_for
 
 pytestmark = pytest.mark.e2e
 STEPS = 60
-# The whole loop: at most 100 s simulated, stopped once the FIS made DECISIONS decisions.
-MAX_WHOLE_LOOP_STEPS = 3000
-DECISIONS = 10
+DECISIONS = 10  # the whole loop runs until the FIS has made this many decisions
 
 
 def test_lockstep_processes_advance_together_and_faster_than_real_time(secure_cell):
@@ -88,10 +86,11 @@ def test_the_whole_loop_in_lockstep_as_processes(secure_cell):
         wait_for(lambda a=alive: any(r.ok for r in observer.liveliness().get(a, timeout=1)), 60,
                  f"{service} alive")  # fmt: skip
     # The FIS answers every tick, fail-safe while sensor fusion still fits its background
-    # and warms up, so the simulator is not held back by it: it runs until the FIS has
-    # decided on measured frames (seconds on an idle machine, far longer on a loaded one).
-    cell.start_service("workcell_sim", "--clock", "lockstep", "--seed", "4", "--max-steps",
-                       str(MAX_WHOLE_LOOP_STEPS), "--lockstep-await-override")  # fmt: skip
+    # and warms up, so the simulator is not held back by it: it runs, unbounded, until the
+    # FIS has decided on measured frames (seconds on an idle machine, far longer on a loaded
+    # one).
+    cell.start_service("workcell_sim", "--clock", "lockstep", "--seed", "4",
+                       "--lockstep-await-override")  # fmt: skip
     simulator = cell.processes["workcell_sim"]
 
     def decided() -> list[SpeedOverride]:
@@ -100,7 +99,7 @@ def test_the_whole_loop_in_lockstep_as_processes(secure_cell):
     def enough_or_ended() -> bool:
         return len(decided()) >= DECISIONS or simulator.poll() is not None
 
-    wait_for(enough_or_ended, 600, "FIS decisions on measured frames")
+    wait_for(enough_or_ended, 300, "FIS decisions on measured frames")
     assert len(decided()) >= DECISIONS, "the FIS decided on too few frames:\n" + "\n".join(
         f"--- {service}\n{cell.log(service)[-1500:]}" for service in (*services, "workcell_sim")
     )

@@ -7,6 +7,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from common import keys
 from common.messages import ClosestPoints, DepthFrame, HumanClusters, SimTruth
@@ -15,6 +16,7 @@ from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS
+from services.sensor_fusion.segmentation import BackgroundModel, foreground_mask
 from services.sensor_fusion.service import SensorFusion
 from services.sensor_fusion.settings import SensorFusionSettings
 from services.workcell_sim.motion import ProceduralEpisodes
@@ -173,8 +175,9 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
             thread.join(10)
 
 
-def test_a_late_camera_waits_for_an_empty_cell_to_fit_its_background(
-    isolated_session, tmp_path, caplog
+@pytest.mark.parametrize("how", ["up late", "model lost on a restart"])
+def test_a_background_fitted_on_the_live_cell_waits_for_it_to_be_empty(
+    isolated_session, tmp_path, caplog, how
 ):
     common = {"cell": CELL, "mode": "peer"}
     bridge_settings = RobotBridgeSettings(**common, instance="rb")
@@ -183,39 +186,55 @@ def test_a_late_camera_waits_for_an_empty_cell_to_fit_its_background(
     session = isolated_session
     runtimes = [ServiceRuntime("robot_bridge", bridge_settings, session=session),
                 ServiceRuntime("sensor_fusion", fusion_settings, session=session)]  # fmt: skip
-    nodes = [RobotBridge(runtimes[0], bridge_settings), SensorFusion(runtimes[1], fusion_settings)]
     closest: list[ClosestPoints] = []
     runtimes[1].subscribe(keys.closest(CELL), ClosestPoints, "probe_closest", closest.append)
     cameras = _Cameras(runtimes[1])
+    if how == "model lost on a restart":
+        # The kinect's model from an earlier start is on disk, the RealSense's is not.
+        empty = [cameras.world.step(i / 30, cameras.robot).depth_mm["kinect"] for i in range(5)]
+        (tmp_path / CELL).mkdir()
+        BackgroundModel.fit(empty, "kinect").save(tmp_path / CELL / "kinect.npz")
+    nodes = [RobotBridge(runtimes[0], bridge_settings), SensorFusion(runtimes[1], fusion_settings)]
     threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
     for thread in threads:
         thread.start()
     caplog.set_level(logging.INFO, logger="services.sensor_fusion.service")
     counters = runtimes[1].counters
+    both = ("kinect", "realsense")
     try:
         cameras.announce("kinect")
-        wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20, "pairs from kinect")
-        wait_for(lambda: cameras.send(("kinect",), worker=True) or closest[-1].present, 20,
-                 "the worker seen by kinect")  # fmt: skip
-        # The RealSense comes up while the worker is in the cell: its capture is put off, for
-        # many more frame sets than a background needs; meanwhile nothing is published.
+        if how == "up late":
+            wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20,
+                     "pairs from kinect")  # fmt: skip
+            wait_for(lambda: cameras.send(("kinect",), worker=True) or closest[-1].present, 20,
+                     "the worker seen by kinect")  # fmt: skip
+        # The RealSense's background would be fitted while the worker is in the cell: it is
+        # put off, for many more frame sets than a background needs; nothing is published.
         cameras.announce("realsense")
         announced_at = cameras.last_stamp_ns
-        both = ("kinect", "realsense")
         wait_for(lambda: cameras.send(both, worker=True) or counters.snapshot().get(
-            "background_captures_deferred", 0) >= 3 * fusion_settings.background_frames, 30,
-            "captures put off")  # fmt: skip
+            "frame_sets_background_deferred", 0) >= 3 * fusion_settings.background_frames, 30,
+            "backgrounds put off")  # fmt: skip
         occupied_until = cameras.last_stamp_ns
         assert not (tmp_path / CELL / "realsense.npz").exists()
         assert "camera realsense joins" not in caplog.text
         assert not [c for c in closest if announced_at < c.source_stamp_ns <= occupied_until]
+        notes = runtimes[1].status().notes
+        assert any(
+            note.startswith("background of realsense deferred: ")
+            and "person candidate(s) seen by kinect" in note
+            for note in notes
+        ), notes
         # Once the worker has left, the background is fitted on the empty cell.
         wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
-                 "the late camera joining")  # fmt: skip
-        assert (tmp_path / CELL / "realsense.npz").exists()
+                 "the RealSense joining")  # fmt: skip
         wait_for(lambda: cameras.send(both) or any(c.source_stamp_ns > occupied_until
                  for c in closest), 10, "pairs from both cameras")  # fmt: skip
         assert all(not c.present for c in closest if c.source_stamp_ns > occupied_until)
+        # The RealSense's model is the empty cell's: the worker stands out against it.
+        model = BackgroundModel.load(tmp_path / CELL / "realsense.npz", camera_id="realsense")
+        worker_view = cameras.occupied.step(12.0, cameras.robot).depth_mm["realsense"]
+        assert foreground_mask(worker_view, model).sum() > 500
     finally:
         for runtime in runtimes:
             runtime.close()
