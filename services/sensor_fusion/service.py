@@ -320,7 +320,9 @@ class SensorFusion:
         best = min(states, key=lambda s: abs(s.stamp_ns - stamp_ns))
         return best if abs(best.stamp_ns - stamp_ns) <= MAX_ROBOT_STATE_GAP_S * 1e9 else None
 
-    def _perceive(self, frames: dict[str, DepthFrame]):
+    def _perceive(
+        self, frames: dict[str, DepthFrame]
+    ) -> tuple[Perception, RobotState, int, np.ndarray | None] | None:
         """The pipeline's result on a frame set, with the robot state, stamp and heat it used;
         None without a robot state close in time."""
         oldest = min(f.source_stamp_ns for f in frames.values())
