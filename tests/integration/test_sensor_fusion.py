@@ -5,6 +5,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -122,14 +125,22 @@ class _Cameras:
         self.last_stamp_ns = stamp
 
 
-def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
-    isolated_session, tmp_path, caplog
-):
+@dataclass
+class _FusionBench:
+    """Sensor fusion and a robot bridge on one session, fed by `_Cameras`."""
+
+    fusion: ServiceRuntime
+    settings: SensorFusionSettings
+    cameras: _Cameras
+    closest: list[ClosestPoints]
+
+
+@contextmanager
+def _fusion_bench(session, tmp_path) -> Iterator[_FusionBench]:
     common = {"cell": CELL, "mode": "peer"}
     bridge_settings = RobotBridgeSettings(**common, instance="rb")
     fusion_settings = SensorFusionSettings(**common, instance="sf", background_dir=tmp_path,
                                            background_frames=5, detector=False)  # fmt: skip
-    session = isolated_session
     runtimes = [ServiceRuntime("robot_bridge", bridge_settings, session=session),
                 ServiceRuntime("sensor_fusion", fusion_settings, session=session)]  # fmt: skip
     nodes = [RobotBridge(runtimes[0], bridge_settings), SensorFusion(runtimes[1], fusion_settings)]
@@ -139,8 +150,21 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
     threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
     for thread in threads:
         thread.start()
-    caplog.set_level(logging.INFO, logger="services.sensor_fusion.service")
     try:
+        yield _FusionBench(runtimes[1], fusion_settings, cameras, closest)
+    finally:
+        for runtime in runtimes:
+            runtime.close()
+        for thread in threads:
+            thread.join(10)
+
+
+def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
+    isolated_session, tmp_path, caplog
+):
+    caplog.set_level(logging.INFO, logger="services.sensor_fusion.service")
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        cameras, closest, fusion = bench.cameras, bench.closest, bench.fusion
         # Kinect alone: its background, then a closest pair (nobody there) per frame set.
         cameras.announce("kinect")
         wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20, "pairs from kinect")
@@ -150,58 +174,42 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
         announced_at = cameras.last_stamp_ns
         wait_for(lambda: cameras.send(("kinect",)) or "no frame yet from realsense" in caplog.text,
                  20, "the log naming the camera that sent nothing")  # fmt: skip
-        assert any("no frame yet from realsense" in note for note in runtimes[1].status().notes)
+        assert any("no frame yet from realsense" in note for note in fusion.status().notes)
         assert not [c for c in closest if c.source_stamp_ns > announced_at]
         # Its frames come: captured, then taken into the pipeline.
         both = ("kinect", "realsense")
         wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
                  "the late camera joining")  # fmt: skip
         joined_ns = cameras.last_stamp_ns
-        assert runtimes[1].status().details["pipeline_cameras"] == "kinect,realsense"
+        assert fusion.status().details["pipeline_cameras"] == "kinect,realsense"
         wait_for(lambda: cameras.send(both) or any(c.source_stamp_ns > joined_ns for c in closest),
                  10, "pairs from both cameras")  # fmt: skip
         # Kinect goes silent: once the RealSense's frames are past waiting for it, sets are
         # incomplete and no closest pair is published (the safety FIS then stops the robot).
         silent_from = cameras.last_stamp_ns
-        counters = runtimes[1].counters
+        counters = fusion.counters
         incomplete = counters.snapshot().get("frame_sets_incomplete", 0)
         wait_for(lambda: cameras.send(("realsense",)) or counters.snapshot().get(
             "frame_sets_incomplete", 0) >= incomplete + 5, 20, "incomplete frame sets")  # fmt: skip
         assert not [c for c in closest if c.source_stamp_ns > silent_from]
-    finally:
-        for runtime in runtimes:
-            runtime.close()
-        for thread in threads:
-            thread.join(10)
 
 
 @pytest.mark.parametrize("how", ["up late", "model lost on a restart"])
 def test_a_background_fitted_on_the_live_cell_waits_for_it_to_be_empty(
     isolated_session, tmp_path, caplog, how
 ):
-    common = {"cell": CELL, "mode": "peer"}
-    bridge_settings = RobotBridgeSettings(**common, instance="rb")
-    fusion_settings = SensorFusionSettings(**common, instance="sf", background_dir=tmp_path,
-                                           background_frames=5, detector=False)  # fmt: skip
-    session = isolated_session
-    runtimes = [ServiceRuntime("robot_bridge", bridge_settings, session=session),
-                ServiceRuntime("sensor_fusion", fusion_settings, session=session)]  # fmt: skip
-    closest: list[ClosestPoints] = []
-    runtimes[1].subscribe(keys.closest(CELL), ClosestPoints, "probe_closest", closest.append)
-    cameras = _Cameras(runtimes[1])
-    if how == "model lost on a restart":
-        # The kinect's model from an earlier start is on disk, the RealSense's is not.
-        empty = [cameras.world.step(i / 30, cameras.robot).depth_mm["kinect"] for i in range(5)]
-        (tmp_path / CELL).mkdir()
-        BackgroundModel.fit(empty, "kinect").save(tmp_path / CELL / "kinect.npz")
-    nodes = [RobotBridge(runtimes[0], bridge_settings), SensorFusion(runtimes[1], fusion_settings)]
-    threads = [threading.Thread(target=n.run, daemon=True) for n in nodes]
-    for thread in threads:
-        thread.start()
     caplog.set_level(logging.INFO, logger="services.sensor_fusion.service")
-    counters = runtimes[1].counters
-    both = ("kinect", "realsense")
-    try:
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        cameras, closest, fusion = bench.cameras, bench.closest, bench.fusion
+        counters, needed = fusion.counters, bench.settings.background_frames
+        both = ("kinect", "realsense")
+        if how == "model lost on a restart":
+            # The kinect's model from an earlier start is on disk, the RealSense's is not
+            # (models are loaded on the first frame set, none has come yet).
+            empty = [cameras.world.step(i / 30, cameras.robot).depth_mm["kinect"]
+                     for i in range(needed)]  # fmt: skip
+            (tmp_path / CELL).mkdir()
+            BackgroundModel.fit(empty, "kinect").save(tmp_path / CELL / "kinect.npz")
         cameras.announce("kinect")
         if how == "up late":
             wait_for(lambda: cameras.send(("kinect",)) or len(closest) >= 3, 20,
@@ -213,13 +221,13 @@ def test_a_background_fitted_on_the_live_cell_waits_for_it_to_be_empty(
         cameras.announce("realsense")
         announced_at = cameras.last_stamp_ns
         wait_for(lambda: cameras.send(both, worker=True) or counters.snapshot().get(
-            "frame_sets_background_deferred", 0) >= 3 * fusion_settings.background_frames, 30,
+            "frame_sets_background_deferred", 0) >= 3 * needed, 30,
             "backgrounds put off")  # fmt: skip
         occupied_until = cameras.last_stamp_ns
         assert not (tmp_path / CELL / "realsense.npz").exists()
         assert "camera realsense joins" not in caplog.text
         assert not [c for c in closest if announced_at < c.source_stamp_ns <= occupied_until]
-        notes = runtimes[1].status().notes
+        notes = fusion.status().notes
         assert any(
             note.startswith("background of realsense deferred: ")
             and "person candidate(s) seen by kinect" in note
@@ -235,8 +243,3 @@ def test_a_background_fitted_on_the_live_cell_waits_for_it_to_be_empty(
         model = BackgroundModel.load(tmp_path / CELL / "realsense.npz", camera_id="realsense")
         worker_view = cameras.occupied.step(12.0, cameras.robot).depth_mm["realsense"]
         assert foreground_mask(worker_view, model).sum() > 500
-    finally:
-        for runtime in runtimes:
-            runtime.close()
-        for thread in threads:
-            thread.join(10)
