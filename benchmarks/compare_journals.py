@@ -25,7 +25,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from tools.scenarios.closed_loop import ScenarioConfig
+from tools.scenarios.closed_loop import ScenarioConfig, ScenarioResult
 from tools.scenarios.report import Journal, code_digest, summarise
 
 
@@ -59,7 +59,7 @@ def main() -> int:
     return 1 if broken else 0
 
 
-def _runs(folder: Path, mode: str, config: ScenarioConfig) -> dict[int, tuple[str, object]]:
+def _runs(folder: Path, mode: str, config: ScenarioConfig) -> dict[int, tuple[str, ScenarioResult]]:
     """The journal's runs of one mode by seed: (code digest, result), by any code."""
     entries = Journal(folder / "runs.jsonl", config).entries().items()
     return {seed: run for (seed, run_mode), run in entries if run_mode == mode}
