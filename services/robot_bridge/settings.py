@@ -38,4 +38,11 @@ class RobotBridgeSettings(ServiceSettings):
     def _age_within_timeout(self) -> RobotBridgeSettings:
         if self.override_max_age_s > self.watchdog_timeout_s:
             raise ValueError("override_max_age_s must not exceed watchdog_timeout_s")
+        if 1.0 / self.rate_hz > self.watchdog_timeout_s / 2:
+            # The gate and the watchdog act once a period: a longer one moves the robot that
+            # long on an override the watchdog should have dropped.
+            raise ValueError(
+                f"a control period of {1e3 / self.rate_hz:.0f} ms is over half the watchdog "
+                f"timeout ({self.watchdog_timeout_s * 1e3:.0f} ms): raise rate_hz"
+            )
         return self

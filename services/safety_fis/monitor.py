@@ -17,10 +17,14 @@ reason. Pure: no zenoh, no environment, no clock of its own.
 - fail_safe (k = 0): no closest-point measurement yet, one older than its timeout or than
   T_R (S covers the person's motion for T_R after the capture, no longer), a stale robot
   state, a stamp from the future (beyond `max_clock_skew_s`), an input that is not finite
-  (a missing or non-finite temperature is not: the FIS takes skin, the riskier reading), or
+  (a missing, non-finite or implausible temperature, outside `plausible_temperature_c`, is
+  not: the FIS takes skin, the riskier reading), or
   a person lost from view within nu*S of the robot (nobody measured, or only something
   further than they could have gone), then for `lost_person_hold_s` of valid measurements
-  whoever is seen meanwhile. The reason says which.
+  whoever is seen meanwhile; the hold ends on the newest sighting within nu*S it saw, which
+  is then kept in view like any other. A monitor that starts while the bridge holds an
+  override made before it (a restarted or added safety FIS) holds as if a person had been
+  lost at the robot: their record went with the old process. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -70,6 +74,9 @@ class MonitorConfig:
     closest_timeout_s: float = 0.15  # ~4 frame periods at 30 Hz
     robot_state_timeout_s: float = 0.05  # ~6 state periods at 125 Hz
     unknown_temperature_c: float = 36.0  # no thermal reading: assume skin (the riskier)
+    # A reading outside this band is no surface of a workcell but a dead pixel or a fault:
+    # unknown, not "cold" (which would lower alpha).
+    plausible_temperature_c: tuple[float, float] = (10.0, 60.0)
     # A stamp this far ahead of now is a clock out of step, not a fresh measurement.
     max_clock_skew_s: float = 0.005
     measured_latency: bool = False
@@ -128,6 +135,8 @@ class RobotStatus:
     # Link spheres (N, 4) now and where the robot will be along T_R + T_S on its current
     # joint velocities: the path segment a predicted reach must keep clear of.
     spheres_ahead: FloatArray | None = None
+    # When the override the bridge holds was made; None: it has had none yet.
+    override_made_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -172,7 +181,10 @@ class SafetyMonitor:
         self._reaction_times: deque[float] = deque(maxlen=self.config.latency_window)
         self._near: tuple[float, float] | None = None  # (capture, d): last seen within nu*S
         self._lost_since: float | None = None  # first capture that could not be that person
+        self._near_in_hold: tuple[float, float] | None = None  # the newest seen in the hold
         self._last_lost_capture = -math.inf
+        self._started_s: float | None = None  # the first decision's time
+        self._start_checked = False
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -209,6 +221,8 @@ class SafetyMonitor:
         now_s: float,
         prediction: ReachPrediction | None = None,
     ) -> Decision:
+        if self._started_s is None:
+            self._started_s = now_s
         if closest is None:
             return _stop("no closest-point measurement yet", None)
         age = now_s - closest.capture_s
@@ -222,8 +236,10 @@ class SafetyMonitor:
                             self.config.robot_state_timeout_s)  # fmt: skip
         if stale is not None:
             return _stop(stale, age)
+        self._check_start(robot)
         lost = self._lost_person(closest)
         if lost is not None:
+            self._note_sighting_in_hold(closest, robot, age)
             return _stop(lost, age)
         if not closest.present:
             return Decision(1.0, self.config.mode, "no person in view", None, None, age)
@@ -244,6 +260,19 @@ class SafetyMonitor:
         if age < -self.config.max_clock_skew_s:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
+
+    def _check_start(self, robot: RobotStatus) -> None:
+        """On the first fresh robot state: a bridge holding an override made before this
+        monitor started had another (or this, before a restart) safety FIS, whose record of
+        a person lost beside the robot is gone; so the hold starts as for a person lost at
+        the robot, whom nobody has seen since."""
+        if self._start_checked:
+            return
+        self._start_checked = True
+        made_s = robot.override_made_s
+        joined = made_s is not None and made_s < self._started_s - self.config.max_clock_skew_s
+        if joined and self._near is None:
+            self._near = (-math.inf, 0.0)
 
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:
         """Why the robot is held for a person last seen within nu*S, or None.
@@ -277,10 +306,30 @@ class SafetyMonitor:
                 self._lost_since += gap - self.config.closest_timeout_s
         self._last_lost_capture = max(self._last_lost_capture, closest.capture_s)
         if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
-            self._near = self._lost_since = None
-            return None
+            # The newest near sighting of the hold is the person to keep in view now: lost
+            # again at once (hidden again, by the arm say), they are held again.
+            self._near, self._near_in_hold, self._lost_since = self._near_in_hold, None, None
+            return self._lost_person(closest)
+        if seen_s == -math.inf:
+            hold_s = self.config.lost_person_hold_s
+            return (f"joined a running cell: held for {hold_s:.1f} s of measurements (a "
+                    "person lost from view before is not on record)")  # fmt: skip
         return (f"person lost from view {distance:.2f} m from the robot "
                 f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
+
+    def _note_sighting_in_hold(
+        self, closest: ClosestMeasurement, robot: RobotStatus, age: float
+    ) -> None:
+        """Whoever is seen within nu*S during a hold is the near sighting the hold ends on
+        (an invalid one counts as near, as outside a hold)."""
+        if not closest.present or not math.isfinite(closest.distance_m):
+            return
+        try:
+            near = self._separation_decision(closest, robot, age).k < 1.0
+        except ValueError:
+            near = True
+        if near:
+            self._near_in_hold = (closest.capture_s, float(closest.distance_m))
 
     def _with_prediction(
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,
@@ -318,7 +367,8 @@ class SafetyMonitor:
         d_dot = -(v_h + v_r)
         product = float(np.dot(closest.robot_velocity, closest.human_velocity))
         temperature = closest.temperature_c
-        if temperature is None or not math.isfinite(temperature):
+        low, high = self.config.plausible_temperature_c
+        if temperature is None or not low <= temperature <= high:  # also NaN
             temperature = self.config.unknown_temperature_c
         speed_known = closest.human_velocity_sigma <= self.config.max_velocity_sigma
         if self.config.mode == "constant" or not speed_known:

@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -90,7 +91,8 @@ class SafetyFis:
         newest_for = settings.closest_timeout_s
         self._closest = runtime.latest(keys.closest(settings.cell), ClosestPoints, "closest",
                                        on_message=lambda _: self._wake.set(),
-                                       by_capture_s=newest_for)  # fmt: skip
+                                       by_capture_s=newest_for,
+                                       keep_on_tie=riskier_closest)  # fmt: skip
         self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state",
                                      on_message=self._note_applied)  # fmt: skip
         self._clock = None
@@ -186,7 +188,9 @@ class SafetyFis:
         the end of the reaction-and-stopping horizon on the current joint velocities (the
         path segment a predicted reach must keep clear of). Only a prediction needs that
         forward kinematics."""
-        status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s)
+        stamp_s = robot.stamp_ns / 1e9
+        made_s = None if robot.override_age_s is None else stamp_s - robot.override_age_s
+        status = RobotStatus(stamp_s, robot.stop_time_s, override_made_s=made_s)
         if not with_path:
             return status
         horizon = horizon_s(self._monitor.config.separation, status,
@@ -197,7 +201,7 @@ class SafetyFis:
         for fraction in PATH_SAMPLES:
             centres, radii, _ = self._model.link_spheres(q + q_dot * horizon * fraction)
             path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
-        return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
+        return replace(status, spheres_ahead=np.vstack(path))
 
     def _note_applied(self, robot: RobotState) -> None:
         """In zenoh's thread: when the measurement in force changes, note how old the one it
@@ -254,6 +258,15 @@ class SafetyFis:
         if self._closest.peek() is None:
             return ("no closest-point message yet: the robot is held at k = 0",)
         return ()
+
+
+def riskier_closest(held: ClosestPoints, new: ClosestPoints) -> bool:
+    """Of two measurements of the same capture (sensor fusion replicas that disagree, one
+    just restarted say), whether the held one is the riskier: a person over nobody, the
+    nearer of two."""
+    if not held.present:
+        return False
+    return not new.present or held.distance_m <= new.distance_m
 
 
 def reach_prediction(message: RegionPrediction) -> ReachPrediction:

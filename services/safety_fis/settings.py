@@ -10,6 +10,9 @@ from common.settings import ServiceSettings
 from services.safety_fis.monitor import MonitorConfig
 from services.safety_fis.separation import SeparationParameters
 
+# A new Kalman track's velocity standard deviation (m/s): a --max-velocity-sigma at or above
+# it would take a new track's velocity of 0 as measured.
+NEW_TRACK_VELOCITY_SIGMA = 1.6
 # The defaults are the pure modules' own, so the service and the scenarios agree.
 TERMS = SeparationParameters()
 MONITOR = MonitorConfig()
@@ -47,17 +50,21 @@ class SafetyFisSettings(ServiceSettings):
     robot_state_timeout_s: float = Field(
         MONITOR.robot_state_timeout_s,
         gt=0,
-        description="A robot state older than this stops the robot (s).",
+        le=0.5,
+        description="A robot state older than this stops the robot (s); at most 0.5 s, so that "
+        "no setting turns the check off.",
     )
     lost_person_hold_s: float = Field(
         MONITOR.lost_person_hold_s,
-        ge=0,
+        gt=0,
+        allow_inf_nan=False,
         description="A person lost from view within nu * S of the robot keeps it stopped this "
-        "long (s).",
+        "long (s); at least --closest-timeout-s.",
     )
     max_velocity_sigma: float = Field(
         MONITOR.max_velocity_sigma,
         gt=0,
+        lt=NEW_TRACK_VELOCITY_SIGMA,
         allow_inf_nan=False,
         description="fis mode: a tracked human velocity less certain than this (standard "
         "deviation, m/s; a new track's is 1.6) is not yet a measurement, and S takes the ISO "
@@ -88,4 +95,9 @@ class SafetyFisSettings(ServiceSettings):
     def _timeouts(self) -> SafetyFisSettings:
         if self.closest_timeout_s > 1.0:
             raise ValueError("closest_timeout_s above 1 s would let the robot run blind")
+        if self.lost_person_hold_s < self.closest_timeout_s:
+            raise ValueError(
+                "lost_person_hold_s below closest_timeout_s would end the hold for a person "
+                "lost beside the robot before a silent stream would have stopped it"
+            )
         return self

@@ -167,6 +167,59 @@ def test_a_person_stopped_on_as_invalid_input_is_held_for_when_they_vanish():
     assert gone.reason.startswith("person lost from view 0.30 m")
 
 
+def test_a_person_seen_near_during_the_hold_is_held_for_when_lost_again():
+    """0.4 m, hidden, seen at 0.4 m all through the hold, hidden again when it runs out (the
+    arm in the way, say): seen 0.4 m away 1/30 s before, they are held for again."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.4, capture_s=9.98), ROBOT, 10.0).k < 1.0
+    flicker = lambda t: (ClosestMeasurement(t, present=False) if t < 10.02 or t > 11.02  # noqa: E731
+                         else _closest(distance=0.4, capture_s=t))  # fmt: skip
+    ks = _lost_frames(monitor, 10.0, 40, flicker)
+    assert ks == [0.0] * 40, "the hold ends at 11.03 s on the sighting at 11.0 s: held again"
+    # Seen far from the robot in the hold instead, they are not held for at its end.
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    monitor.decide(_closest(distance=0.4, capture_s=9.98), ROBOT, 10.0)
+    far = lambda t: (ClosestMeasurement(t, present=False) if t < 10.02 or t > 11.02  # noqa: E731
+                     else _closest(distance=3.0, capture_s=t))  # fmt: skip
+    assert _lost_frames(monitor, 10.0, 40, far)[31:] == [1.0] * 9
+
+
+def _joining(override_made_s):
+    """A monitor whose first decision (at 10.0 s) sees the bridge holding an override made
+    at `override_made_s` (None: none yet), and nobody in view."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    robot = RobotStatus(10.0, 0.3, override_made_s=override_made_s)
+    first = monitor.decide(ClosestMeasurement(9.99, present=False), robot, 10.0)
+    return first, _lost_frames(monitor, 10.02, 32)
+
+
+def test_a_monitor_joining_a_running_cell_holds_the_robot_first():
+    # Restarted (or added) while the bridge holds an override of its predecessor: a person
+    # that one was holding for, lost beside the robot, is not on record any more.
+    first, ks = _joining(override_made_s=9.5)
+    assert first.k == 0.0 and first.reason.startswith("joined a running cell: held for 1.0 s")
+    assert ks[:30] == [0.0] * 30 and ks[-1] == 1.0
+
+
+@pytest.mark.parametrize("made_s", [None, 10.0, 10.02])
+def test_a_monitor_starting_a_cell_does_not_hold(made_s):
+    # No override yet, or only its own (made at or after its first decision).
+    first, ks = _joining(override_made_s=made_s)
+    assert first.k == 1.0 and ks == [1.0] * 32
+
+
+@pytest.mark.parametrize("reading_c", [0.0, -40.0, 95.0, math.nan, None])
+def test_an_implausible_temperature_counts_as_unknown(reading_c):
+    """A dead or unmapped thermal pixel is no cold surface: taken as cold it would lower
+    alpha (rule 5); it is the unknown reading, skin."""
+    approaching = dict(distance=0.9, v_h=(-1.0, 0.0, 0.0), v_r=(-0.4, 0.0, 0.0))
+    unknown = SafetyMonitor().decide(_closest(**approaching, temperature=None), ROBOT, 10.0)
+    decision = SafetyMonitor().decide(_closest(**approaching, temperature=reading_c), ROBOT, 10.0)
+    assert decision.temperature_c == 36.0 and decision.k == unknown.k
+    cold = SafetyMonitor().decide(_closest(**approaching, temperature=21.0), ROBOT, 10.0)
+    assert cold.k > decision.k  # a plausible cold reading still counts
+
+
 @pytest.mark.parametrize("hold_s", [math.nan, math.inf, -1.0])
 def test_the_hold_must_be_finite(hold_s):
     with pytest.raises(ValueError, match="lost_person_hold_s"):

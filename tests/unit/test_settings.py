@@ -1,9 +1,12 @@
+import math
+
 import pytest
-from pydantic import Field
+from pydantic import Field, ValidationError
 
 from common.settings import ServiceSettings, build_parser, load_settings
 from services.robot_bridge.settings import RobotBridgeSettings
 from services.router.settings import RouterSettings
+from services.safety_fis.settings import SafetyFisSettings
 from services.workcell_sim.settings import WorkcellSimSettings
 
 ALL = (ServiceSettings, RobotBridgeSettings, WorkcellSimSettings, RouterSettings)
@@ -82,3 +85,24 @@ def test_variables_that_more_than_one_service_reads_are_found():
     # The connection settings and the clock are everyone's alike by design (one default);
     # the simulator alone reads its seed.
     assert shared == {"HRC_ROBOT_STATE_TIMEOUT_S": ["safety_fis", "predictor"]}
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        {"robot_state_timeout_s": math.inf},
+        {"robot_state_timeout_s": 5.0},
+        {"max_velocity_sigma": 1.6},
+        {"lost_person_hold_s": 0.0},
+        {"lost_person_hold_s": 0.1, "closest_timeout_s": 0.15},
+    ],
+)
+def test_no_fis_setting_turns_a_protection_off(values):
+    with pytest.raises(ValidationError):
+        SafetyFisSettings(**values)
+
+
+def test_the_bridge_checks_its_watchdog_at_least_twice_per_timeout():
+    with pytest.raises(ValidationError, match="over half the watchdog timeout"):
+        RobotBridgeSettings(rate_hz=1.25)  # 800 ms periods against a 100 ms watchdog
+    assert RobotBridgeSettings(rate_hz=20.0).watchdog_timeout_s == 0.1
