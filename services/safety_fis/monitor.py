@@ -22,9 +22,10 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   a person lost from view within nu*S of the robot (nobody measured, or only something
   further than they could have gone), then for `lost_person_hold_s` of valid measurements
   whoever is seen meanwhile; the hold ends on the newest sighting within nu*S it saw, which
-  is then kept in view like any other. A monitor that starts while the bridge holds an
-  override made before it (a restarted or added safety FIS) holds as if a person had been
-  lost at the robot: their record went with the old process. The reason says which.
+  is then kept in view like any other. A monitor told that it joined a running cell (the
+  bridge held another FIS's override: this one restarted, or was added) holds as if a
+  person had been lost at the robot: their record went with the old process. The reason
+  says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -135,8 +136,6 @@ class RobotStatus:
     # Link spheres (N, 4) now and where the robot will be along T_R + T_S on its current
     # joint velocities: the path segment a predicted reach must keep clear of.
     spheres_ahead: FloatArray | None = None
-    # When the override the bridge holds was made; None: it has had none yet.
-    override_made_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -183,8 +182,6 @@ class SafetyMonitor:
         self._lost_since: float | None = None  # first capture that could not be that person
         self._near_in_hold: tuple[float, float] | None = None  # the newest seen in the hold
         self._last_lost_capture = -math.inf
-        self._started_s: float | None = None  # the first decision's time
-        self._start_checked = False
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -221,8 +218,6 @@ class SafetyMonitor:
         now_s: float,
         prediction: ReachPrediction | None = None,
     ) -> Decision:
-        if self._started_s is None:
-            self._started_s = now_s
         if closest is None:
             return _stop("no closest-point measurement yet", None)
         age = now_s - closest.capture_s
@@ -236,7 +231,6 @@ class SafetyMonitor:
                             self.config.robot_state_timeout_s)  # fmt: skip
         if stale is not None:
             return _stop(stale, age)
-        self._check_start(robot)
         lost = self._lost_person(closest)
         if lost is not None:
             self._note_sighting_in_hold(closest, robot, age)
@@ -261,17 +255,11 @@ class SafetyMonitor:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
 
-    def _check_start(self, robot: RobotStatus) -> None:
-        """On the first fresh robot state: a bridge holding an override made before this
-        monitor started had another (or this, before a restart) safety FIS, whose record of
-        a person lost beside the robot is gone; so the hold starts as for a person lost at
-        the robot, whom nobody has seen since."""
-        if self._start_checked:
-            return
-        self._start_checked = True
-        made_s = robot.override_made_s
-        joined = made_s is not None and made_s < self._started_s - self.config.max_clock_skew_s
-        if joined and self._near is None:
+    def hold_as_joined(self) -> None:
+        """The bridge held another safety FIS's override when this one started (restarted,
+        or added): a person that one held the robot for, lost beside it, is not on record
+        here, so the hold starts as for a person lost at the robot, seen by nobody since."""
+        if self._near is None:
             self._near = (-math.inf, 0.0)
 
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:

@@ -14,7 +14,6 @@ import logging
 import threading
 import time
 from collections import deque
-from dataclasses import replace
 
 import numpy as np
 
@@ -114,6 +113,11 @@ class SafetyFis:
         self._decided_order: deque[int] = deque()
         self._in_force_source_ns = -1
         self._reaction_times: deque[float] = deque(maxlen=1024)
+        # Set by the first robot state when the bridge held an override made before this
+        # FIS's first (another FIS's: this one restarted, or joined a replica).
+        self._first_override_ns: int | None = None
+        self._state_seen = False
+        self._joined = False
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
@@ -142,7 +146,7 @@ class SafetyFis:
         self._last = stop_now
         try:
             now_ns = self._now_ns(self._closest.peek(), self._robot.peek())
-            self._override_pub.put(self._message(stop_now, now_ns, now_ns))
+            self._publish(self._message(stop_now, now_ns, now_ns))
         except Exception:  # the bus itself failing: the bridge's watchdog stops the robot
             self._runtime.counters.add("publish_errors")
             self._throttled.warning("publish", "could not publish the stop", exc_info=True)
@@ -152,6 +156,12 @@ class SafetyFis:
         while self._reaction_times:
             self._monitor.record_reaction_time(self._reaction_times.popleft())
         now_ns = self._now_ns(closest, robot)
+        if self._joined:
+            self._joined = False
+            self._monitor.hold_as_joined()
+            hold_s = self._settings.lost_person_hold_s
+            log.info("joined a running cell (the bridge held another FIS's override): held "
+                     "for %.1f s of measurements first", hold_s)  # fmt: skip
         prediction = self._prediction.peek()
         decision = self._monitor.decide(
             None if closest is None else measurement(closest),
@@ -167,10 +177,15 @@ class SafetyFis:
             self._decided_order.append(source_ns)
             if len(self._decided_order) > 256:
                 self._decided.discard(self._decided_order.popleft())
-        self._override_pub.put(self._message(decision, now_ns, source_ns))
+        self._publish(self._message(decision, now_ns, source_ns))
         self._count(decision)
         self._last = decision
         return decision
+
+    def _publish(self, override: SpeedOverride) -> None:
+        if self._first_override_ns is None:
+            self._first_override_ns = override.stamp_ns
+        self._override_pub.put(override)
 
     def _now_ns(self, closest: ClosestPoints | None, robot: RobotState | None) -> int:
         """Wall time in realtime; in lockstep the simulator's clock: its newest tick, or a
@@ -188,9 +203,7 @@ class SafetyFis:
         the end of the reaction-and-stopping horizon on the current joint velocities (the
         path segment a predicted reach must keep clear of). Only a prediction needs that
         forward kinematics."""
-        stamp_s = robot.stamp_ns / 1e9
-        made_s = None if robot.override_age_s is None else stamp_s - robot.override_age_s
-        status = RobotStatus(stamp_s, robot.stop_time_s, override_made_s=made_s)
+        status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s)
         if not with_path:
             return status
         horizon = horizon_s(self._monitor.config.separation, status,
@@ -201,17 +214,26 @@ class SafetyFis:
         for fraction in PATH_SAMPLES:
             centres, radii, _ = self._model.link_spheres(q + q_dot * horizon * fraction)
             path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
-        return replace(status, spheres_ahead=np.vstack(path))
+        return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
 
     def _note_applied(self, robot: RobotState) -> None:
-        """In zenoh's thread: when the measurement in force changes, note how old the one it
-        replaces had grown (no blocking)."""
+        """In zenoh's thread: whether the first state shows another FIS's override; when the
+        measurement in force changes, how old the one it replaces had grown (no blocking)."""
+        if not self._state_seen:
+            self._state_seen = True
+            self._joined = robot.override_age_s is not None and self._not_mine(robot)
         source_ns = robot.override_source_stamp_ns
         if source_ns is None or source_ns == self._in_force_source_ns:
             return
         replaced, self._in_force_source_ns = self._in_force_source_ns, source_ns
         if replaced in self._decided:
             self._reaction_times.append((robot.stamp_ns - replaced) / 1e9)
+
+    def _not_mine(self, robot: RobotState) -> bool:
+        """Whether the bridge's newest override was made before this FIS's first."""
+        made_ns = robot.stamp_ns - round(robot.override_age_s * 1e9)
+        first = self._first_override_ns
+        return first is None or made_ns < first - round(self._settings.max_clock_skew_s * 1e9)
 
     def _count(self, decision: Decision) -> None:
         counters = self._runtime.counters

@@ -178,3 +178,31 @@ def test_a_late_measurement_never_replaces_a_newer_one(cell):
     wait_for(lambda: counters.snapshot().get("out_of_order.closest", 0) == 1, 5, "the late one")
     decided = {o.source_stamp_ns for o in overrides}
     assert late.source_stamp_ns not in decided
+
+
+def test_a_fis_joining_a_running_cell_holds_the_robot_before_it_lets_it_go(cell, isolated_session):
+    """A restarted (or added) FIS cannot know whom its predecessor held the robot for: the
+    bridge already holding an override, it holds for a lost person's time first."""
+    publisher, overrides, states, _ = cell
+    wait_for(lambda: states and states[-1].override_age_s is not None, what="an override held")
+    settings = SafetyFisSettings(cell=CELL, instance="fis2", mode="peer")
+    runtime = ServiceRuntime("safety_fis", settings, session=isolated_session)
+    joined = SafetyFis(runtime, settings)
+    thread = threading.Thread(target=joined.run, daemon=True)
+    thread.start()
+    source = ClosestSource(publisher, None)  # nobody in view
+
+    def decided():  # fis2's overrides on measurements
+        return [o for o in overrides if o.source == "fis2" and o.distance_m is None
+                and not o.reason.startswith("no closest-point")]  # fmt: skip
+
+    try:
+        first = wait_for(lambda: decided()[0] if decided() else None, what="fis2 deciding")
+        assert first.k == 0.0 and first.reason.startswith("joined a running cell"), first.reason
+        wait_for(lambda: decided()[-1].k == 1.0, 10, "fis2 at full speed after the hold")
+        held = [o for o in decided() if o.reason.startswith("joined")]
+        assert held[-1].stamp_ns - held[0].stamp_ns >= 0.9e9
+    finally:
+        source.stop()
+        runtime.close()
+        thread.join(5)

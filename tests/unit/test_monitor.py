@@ -184,27 +184,22 @@ def test_a_person_seen_near_during_the_hold_is_held_for_when_lost_again():
     assert _lost_frames(monitor, 10.0, 40, far)[31:] == [1.0] * 9
 
 
-def _joining(override_made_s):
-    """A monitor whose first decision (at 10.0 s) sees the bridge holding an override made
-    at `override_made_s` (None: none yet), and nobody in view."""
+def _nobody_after_start(joined: bool) -> list[float]:
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
-    robot = RobotStatus(10.0, 0.3, override_made_s=override_made_s)
-    first = monitor.decide(ClosestMeasurement(9.99, present=False), robot, 10.0)
-    return first, _lost_frames(monitor, 10.02, 32)
+    if joined:
+        monitor.hold_as_joined()
+    first = monitor.decide(ClosestMeasurement(9.99, present=False), ROBOT, 10.0)
+    return [first, *_lost_frames(monitor, 10.02, 32)]
 
 
 def test_a_monitor_joining_a_running_cell_holds_the_robot_first():
-    # Restarted (or added) while the bridge holds an override of its predecessor: a person
-    # that one was holding for, lost beside the robot, is not on record any more.
-    first, ks = _joining(override_made_s=9.5)
+    # Restarted (or added) while the bridge holds another FIS's override: a person that one
+    # was holding for, lost beside the robot, is not on record any more.
+    first, *ks = _nobody_after_start(joined=True)
     assert first.k == 0.0 and first.reason.startswith("joined a running cell: held for 1.0 s")
     assert ks[:30] == [0.0] * 30 and ks[-1] == 1.0
-
-
-@pytest.mark.parametrize("made_s", [None, 10.0, 10.02])
-def test_a_monitor_starting_a_cell_does_not_hold(made_s):
-    # No override yet, or only its own (made at or after its first decision).
-    first, ks = _joining(override_made_s=made_s)
+    # A cell started afresh has no one on record to lose.
+    first, *ks = _nobody_after_start(joined=False)
     assert first.k == 1.0 and ks == [1.0] * 32
 
 
