@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -60,6 +61,16 @@ def _health(args: argparse.Namespace) -> int:
     return 0 if health.service_alive(settings, args.service) else 1
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be finite and above 0 s, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m launcher",
@@ -84,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "demo":
             p.add_argument(
                 "--duration",
-                type=float,
+                type=_positive_seconds,
                 default=20.0,
                 help="scenario length in seconds (default 20)",
             )

@@ -70,6 +70,11 @@ class CellObserver:
         self.latest_thermal: dict[str, ThermalFrame] = {}
         self._start = time.monotonic()
         self._last_override_source: int | None = None
+        self._true_region: dict[int, int] = {}
+        self.prediction_hits: list[bool] = []  # during true reaches: predicted region right
+        self._true_distance: dict[int, float] = {}
+        self.distance_errors_m: list[float] = []
+        # Last: a callback may run as soon as its subscriber is declared.
         self._subs = [
             session.declare_subscriber(keys.all_depth(cell), self._on_depth),
             session.declare_subscriber(keys.all_thermal(cell), self._on_thermal),
@@ -80,10 +85,6 @@ class CellObserver:
             session.declare_subscriber(keys.humans(cell), self._on_humans),
             session.declare_subscriber(keys.region_prediction(cell), self._on_prediction),
         ]
-        self._true_region: dict[int, int] = {}
-        self.prediction_hits: list[bool] = []  # during true reaches: predicted region right
-        self._true_distance: dict[int, float] = {}
-        self.distance_errors_m: list[float] = []
 
     def _decode(self, model, sample, stream: str):
         try:

@@ -132,6 +132,20 @@ def test_scenarios_refuse_what_would_simulate_nothing(tmp_path, option, value, m
     assert not (tmp_path / "runs.jsonl").exists()
 
 
+def test_scenarios_take_no_abbreviated_option(tmp_path):
+    # "--seed 3" (meaning seed number 3) once ran 3 seeds, as --seeds.
+    result = _run("tools.scenarios", "--seed", "3", "--out", str(tmp_path))
+    assert result.returncode == 2 and "unrecognized arguments: --seed 3" in result.stderr
+    assert not (tmp_path / "runs.jsonl").exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-5", "nan"])
+def test_the_demo_refuses_a_duration_that_runs_nothing(tmp_path, value):
+    result = _run("launcher", "demo", "--duration", value, "--out", str(tmp_path))
+    assert result.returncode == 2 and "above 0 s" in result.stderr
+    assert not any(tmp_path.iterdir())  # nothing started, nothing overwritten
+
+
 def test_scenarios_reproduce_needs_runs_to_run_again(tmp_path):
     result = _run("tools.scenarios", "--reproduce", "2", "--out", str(tmp_path))
     assert result.returncode == 2 and "no runs with these settings" in result.stderr

@@ -71,6 +71,7 @@ def _number(kind: type, low: float, strict: bool):
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m tools.scenarios", description=__doc__, formatter_class=_Help,
+        allow_abbrev=False,  # "--seed 3" must not run 3 seeds
     )  # fmt: skip
     parser.add_argument("--seeds", type=_number(int, 1, False), default=50,
                         help="scenarios (seeds first..)")  # fmt: skip
