@@ -3,8 +3,8 @@
 Runs `python -m tools.scenarios` on --seeds scenarios (default 1000) in the FIS mode and the
 constant-S baseline, and prints the aggregate against the goals: zero separation violations
 and contacts, stop time at least 60 % lower than the baseline, cycle time at most 1.25x the
-cycle with nobody present. About 10-12 s per scenario and mode on one core of this machine
-(1,000 seeds in one mode: 100 minutes on 2 cores). Each run is journaled as it ends
+cycle with nobody present. 7 to 10 runs a minute with --jobs 2 on the 2 cores here (1,000
+seeds in one mode: 100 to 150 minutes). Each run is journaled as it ends
 (--out/runs.jsonl): stopped, the same command with the same code takes up where it was.
 
     python benchmarks/bench_closed_loop.py --seeds 1000 --jobs 2 --out out/closed_loop
@@ -16,14 +16,10 @@ import one_core  # noqa: F401  (first: numpy on one thread, the repository impor
 
 # isort: split
 
-import sys
+from pathlib import Path
 
 from tools.scenarios.__main__ import main
 
 if __name__ == "__main__":
-    argv = sys.argv[1:]
-    if not any(a.startswith("--seeds") for a in argv):
-        argv = ["--seeds", "1000", *argv]
-    if not any(a.startswith("--out") for a in argv):
-        argv = [*argv, "--out", "out/closed_loop"]
-    raise SystemExit(main(argv))
+    raise SystemExit(main(prog="python benchmarks/bench_closed_loop.py", description=__doc__,
+                          defaults={"seeds": 1000, "out": Path("out/closed_loop")}))  # fmt: skip

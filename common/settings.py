@@ -170,10 +170,16 @@ def build_parser(
     return parser
 
 
+def _shown(default: Any) -> str:
+    """A default as it would be typed: a path as its text (relative ones are relative to
+    the working directory), anything else as its repr."""
+    return f"{str(default)!r}" if isinstance(default, Path) else repr(default)
+
+
 def _add_option(parser: argparse.ArgumentParser, name: str, field: FieldInfo) -> None:
     flag = "--" + name.replace("_", "-")
     env = ENV_PREFIX + name.upper()
-    default = "(computed)" if field.default_factory is not None else repr(field.default)
+    default = "(computed)" if field.default_factory is not None else _shown(field.default)
     if name == "password":
         default = "None"
     help_text = f"{field.description or ''} [{env}; default {default}]"

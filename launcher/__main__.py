@@ -25,6 +25,12 @@ def _host_port(text: str) -> str:
     return text
 
 
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 < int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"not a port (1-65535): {text!r}")
+    return int(text)
+
+
 def _demo(args: argparse.Namespace) -> int:
     from launcher.demo import run_demo
 
@@ -36,29 +42,55 @@ def _demo(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from launcher.demo import run_cell
 
-    return run_cell(out_dir=args.out, cell=args.cell, seed=args.seed, auth=args.auth)
+    return run_cell(out_dir=args.out, cell=args.cell, seed=args.seed, auth=args.auth,
+                    port=args.port)  # fmt: skip
 
 
 def _secrets(args: argparse.Namespace) -> int:
     from launcher.demo import IDENTITIES
     from launcher.supervisor import Credentials
 
-    credentials = Credentials(args.folder, IDENTITIES).write()
+    try:
+        credentials = Credentials(args.folder, IDENTITIES).write()
+    except OSError as error:
+        sys.stderr.write(f"python -m launcher secrets: cannot write to {args.folder}: {error}\n")
+        return 1
     sys.stdout.write(f"wrote {credentials.dictionary} and one password file per identity\n")
     return 0
 
 
 def _health(args: argparse.Namespace) -> int:
+    """0 healthy, 1 unhealthy (the reason on stderr: container health logs show it), 2 for a
+    check that cannot be made as asked."""
     from launcher import health
 
     if args.tcp:
-        return 0 if health.tcp_alive(args.tcp) else 1
+        if health.tcp_alive(args.tcp):
+            return 0
+        return _unhealthy(f"nothing accepts connections on {args.tcp}")
+    from common import keys
     from common.settings import ServiceSettings, load_settings
 
+    if args.service not in keys.SERVICES:
+        return _refuse(f"no service {args.service!r}: one of {', '.join(keys.SERVICES)}")
     argv = [*(["--cell", args.cell] if args.cell else []),
             *(["--connect", args.connect] if args.connect else [])]  # fmt: skip
     settings = load_settings(ServiceSettings, argv, "python -m launcher health", "")
-    return 0 if health.service_alive(settings, args.service) else 1
+    try:
+        verdict = health.service_health(settings, args.service)
+    except ValueError as error:  # the connection settings (endpoint, identity) are incomplete
+        return _refuse(str(error))
+    return 0 if verdict is None else _unhealthy(verdict)
+
+
+def _unhealthy(reason: str) -> int:
+    sys.stderr.write(f"unhealthy: {reason}\n")
+    return 1
+
+
+def _refuse(reason: str) -> int:
+    sys.stderr.write(f"python -m launcher health: error: {reason}\n")
+    return 2
 
 
 def _positive_seconds(text: str) -> float:
@@ -92,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
             action="store_false",
             help="run the router open, without authentication and access control",
         )
+        if name == "run":
+            p.add_argument("--port", type=_port, default=7447,
+                           help="the router's loopback port (default 7447)")  # fmt: skip
         if name == "demo":
             p.add_argument(
                 "--duration",

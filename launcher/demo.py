@@ -33,6 +33,7 @@ from launcher.supervisor import (
     free_port,
     identity_env,
     implemented_services,
+    port_in_use,
     router_argv,
     service_argv,
     warn_shared_variables,
@@ -237,10 +238,15 @@ def run_demo(duration_s: float, out_dir: Path, cell: str, seed: int, auth: bool)
     return 0 if all(c == 0 for c in codes.values()) and not interrupted else 1
 
 
-def run_cell(out_dir: Path, cell: str, seed: int, auth: bool) -> int:
+def run_cell(out_dir: Path, cell: str, seed: int, auth: bool, port: int = 7447) -> int:
+    busy = port_in_use(port)
+    if busy is not None:
+        log.error("the router cannot listen on 127.0.0.1:%d (%s): another cell running? "
+                  "choose another --port", port, busy.strerror or busy)  # fmt: skip
+        return 1
     with StopRequest() as stop:
         try:
-            supervisor, endpoint, _ = start_cell(out_dir, cell, seed, auth, port=7447, stop=stop)
+            supervisor, endpoint, _ = start_cell(out_dir, cell, seed, auth, port=port, stop=stop)
         except zenoh.ZError as exc:
             log.error("cannot reach the router (%s): see %s", exc, out_dir / "logs" / "router.log")
             return 1

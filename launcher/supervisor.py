@@ -68,6 +68,16 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+def port_in_use(port: int) -> OSError | None:
+    """Why the router could not listen on this loopback port, or None when it can."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError as error:
+            return error
+    return None
+
+
 @dataclass
 class Credentials:
     """A router dictionary with one random password per identity, written under `folder`."""

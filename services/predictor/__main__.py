@@ -46,6 +46,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] in COMMANDS:
         return offline(args)
+    if args and not args[0].startswith("-"):  # the service takes options only: a mistyped command
+        sys.stderr.write(f"{PROG}: error: no command {args[0]!r}: one of {', '.join(COMMANDS)}, "
+                         "or options alone to run the service\n")  # fmt: skip
+        return 2
     settings = load_settings(PredictorSettings, args, PROG, __doc__ or "")
     return run_service(SERVICE, settings, Predictor)
 

@@ -213,7 +213,7 @@ class RobotBridge:
         moving = applied > 0.0
         if moving != self._was_moving:
             if moving:
-                log.info("robot moving (k = %.2f)", applied)
+                log.info("robot moving (k = %.3g)", applied)
             else:
                 log.info("robot stopped: %s", self._stop_cause())
         self._was_moving = moving

@@ -24,7 +24,8 @@ class WorkcellSimSettings(ServiceSettings):
     )
     mocap_path: Path = Field(
         Path("../shared/data/ue_adl"),
-        description="Folder of the UE ADL database (ADL0NN/ folders of trial CSVs).",
+        description="Folder of the UE ADL database (ADL0NN/ folders of trial CSVs); a relative "
+        "path is taken from the working directory (the default from the repository root).",
     )
     mocap_participants: EndpointList = Field(
         default_factory=lambda: ["ADL001"],

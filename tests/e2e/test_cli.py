@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -111,6 +113,36 @@ def test_health_refuses_an_address_without_a_port():
 
 
 @pytest.mark.parametrize(
+    ("argv", "code", "message"),
+    [(("--service", "nope"), 2, "no service 'nope': one of workcell_sim"),
+     (("--service", "robot_bridge"), 2, "client mode needs --connect"),
+     (("--service", "robot_bridge", "--connect", "tcp/127.0.0.1:{port}"), 1,
+      "unhealthy: cannot reach the router at tcp/127.0.0.1:"),
+     (("--tcp", "127.0.0.1:{port}"), 1, "unhealthy: nothing accepts connections")],
+)  # fmt: skip
+def test_health_says_why_it_fails(argv, code, message):
+    port = str(free_port())  # nothing listens there
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("HRC_")}
+    result = _run("launcher", "health", *(a.format(port=port) for a in argv), env=environ)
+    assert result.returncode == code and message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_the_launcher_names_a_port_in_use_and_a_folder_it_cannot_write(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        result = _run("launcher", "run", "--port", port, "--out", str(tmp_path))
+    assert result.returncode == 1 and f"cannot listen on 127.0.0.1:{port}" in result.stderr
+    assert not (tmp_path / "logs").exists()  # nothing started
+    (tmp_path / "file").write_text("")
+    result = _run("launcher", "secrets", str(tmp_path / "file" / "secrets"))
+    assert result.returncode == 1 and "cannot write to" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
     ("option", "value"),
     [("--min-samples-leaf", "0"), ("--min-samples-leaf", "x"), ("--max-features", "0")],
 )
@@ -144,6 +176,20 @@ def test_the_demo_refuses_a_duration_that_runs_nothing(tmp_path, value):
     result = _run("launcher", "demo", "--duration", value, "--out", str(tmp_path))
     assert result.returncode == 2 and "above 0 s" in result.stderr
     assert not any(tmp_path.iterdir())  # nothing started, nothing overwritten
+
+
+def test_the_predictor_names_its_commands_for_a_mistyped_one():
+    result = _run("services.predictor", "trian")
+    assert result.returncode == 2 and "no command 'trian': one of record, train" in result.stderr
+
+
+def test_the_closed_loop_benchmark_shows_its_own_defaults():
+    result = subprocess.run([sys.executable, "benchmarks/bench_closed_loop.py", "--help"],
+                            cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert result.returncode == 0 and "usage: python benchmarks/bench_closed_loop.py" in (
+        result.stdout
+    )
+    assert "(default: 1000)" in result.stdout and "(default: out/closed_loop)" in result.stdout
 
 
 def test_scenarios_reproduce_needs_runs_to_run_again(tmp_path):

@@ -68,9 +68,9 @@ def _number(kind: type, low: float, strict: bool):
     return parse
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(prog: str, description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m tools.scenarios", description=__doc__, formatter_class=_Help,
+        prog=prog, description=description, formatter_class=_Help,
         allow_abbrev=False,  # "--seed 3" must not run 3 seeds
     )  # fmt: skip
     parser.add_argument("--seeds", type=_number(int, 1, False), default=50,
@@ -102,8 +102,14 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+def main(
+    argv: Sequence[str] | None = None, *, prog: str = "python -m tools.scenarios",
+    description: str | None = None, defaults: dict | None = None,
+) -> int:  # fmt: skip
+    """The command line; a wrapper (a benchmark) may name itself and change defaults."""
+    parser = _parser(prog, __doc__ if description is None else description)
+    parser.set_defaults(**(defaults or {}))
+    args = parser.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     if not modes or any(m not in MODES for m in modes):
         print(f"need --modes from {','.join(MODES)}", file=sys.stderr)
@@ -122,7 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         journal=journal,
     )
     summary = summarise(results, config)
-    written = write_report(results, summary, args.out, config)
+    written = write_report(results, summary, args.out, config,
+                           note=lambda text: print(text, file=sys.stderr))  # fmt: skip
     print((args.out / "report.md").read_text())
     print("written: " + ", ".join(str(path) for path in written))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())

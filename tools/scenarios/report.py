@@ -282,11 +282,13 @@ def _versus_constant(modes: dict, mode: str) -> dict:
 
 
 def write_report(
-    results: list[ScenarioResult], summary: dict, out: Path, config: ScenarioConfig
-) -> list[Path]:
+    results: list[ScenarioResult], summary: dict, out: Path, config: ScenarioConfig,
+    note: Callable[[str], None] | None = None,
+) -> list[Path]:  # fmt: skip
     """Write summary.json, report.md and the figures the runs allow; return what was written.
 
-    Figs. 15 and 17 need a FIS run, fig. 18 a FIS and a constant run of one seed."""
+    Figs. 15 and 17 need a FIS run, fig. 18 a FIS and a constant run of one seed; `note`
+    hears of runs done again for them (a journal keeps no time series)."""
     out.mkdir(parents=True, exist_ok=True)
     runs = [_metrics(r) for r in results]
     (out / "summary.json").write_text(
@@ -296,6 +298,10 @@ def write_report(
     written = [out / "summary.json", out / "report.md"]
     example = _example(results)
     if example and not example[0].series.t:  # taken from a journal: run again
+        if note is not None:
+            runs_again = ", ".join(f"seed {r.seed} ({r.mode})" for r in example)
+            note(f"the figures need time series, which the journal does not keep: running "
+                 f"{runs_again} again")  # fmt: skip
         example = tuple(run_scenario(r.seed, r.mode, config) for r in example)
     if example:
         written += [out / "fig15_alpha_temperature.png", out / "fig17_separation_fis.png"]
