@@ -95,6 +95,11 @@ class SafetyFisSettings(ServiceSettings):
     def _timeouts(self) -> SafetyFisSettings:
         if self.closest_timeout_s > 1.0:
             raise ValueError("closest_timeout_s above 1 s would let the robot run blind")
+        if self.b + self.c + self.z_s + self.z_r <= 0:
+            raise ValueError(
+                "b + c + z_s + z_r is 0: S would be 0 for a person standing still, and the "
+                "robot would run at full speed beside them"
+            )
         if self.lost_person_hold_s < self.closest_timeout_s:
             raise ValueError(
                 "lost_person_hold_s below closest_timeout_s would end the hold for a person "

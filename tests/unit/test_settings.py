@@ -95,6 +95,7 @@ def test_variables_that_more_than_one_service_reads_are_found():
         {"max_velocity_sigma": 1.6},
         {"lost_person_hold_s": 0.0},
         {"lost_person_hold_s": 0.1, "closest_timeout_s": 0.15},
+        {"b": 0.0, "c": 0.0, "z_s": 0.0, "z_r": 0.0},
     ],
 )
 def test_no_fis_setting_turns_a_protection_off(values):
