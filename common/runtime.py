@@ -88,18 +88,12 @@ class LatestValue(Generic[M]):
     ago, so that a decision never goes back to an older measurement. After that the stream
     is taken as it comes again: a sample stamped ahead of its clock (a replica's clock out
     of step, a restarted lockstep simulator) cannot shut out the correct ones for longer.
-    `keep_on_tie(held, new)`, for two samples of the same capture in that time (replicas
-    that disagree), says whether the held one stays: a safety stream keeps the riskier.
     """
 
-    def __init__(
-        self, name: str, counters: Counters, by_capture_s: float | None = None,
-        keep_on_tie: Callable[[M, M], bool] | None = None,
-    ) -> None:  # fmt: skip
+    def __init__(self, name: str, counters: Counters, by_capture_s: float | None = None) -> None:
         self.name = name
         self._counters = counters
         self._by_capture_s = by_capture_s
-        self._keep_on_tie = keep_on_tie
         self._lock = threading.Lock()
         self._value: M | None = None
         self._fresh = False
@@ -112,9 +106,6 @@ class LatestValue(Generic[M]):
             if self._out_of_order(value):
                 self._counters.add(f"out_of_order.{self.name}")
                 return False
-            if self._loses_tie(value):
-                self._counters.add(f"same_capture.{self.name}")
-                return False
             if self._fresh:
                 self._counters.add(f"dropped.{self.name}")
             self._value, self._fresh = value, True
@@ -123,20 +114,11 @@ class LatestValue(Generic[M]):
         return True
 
     def _out_of_order(self, value: M) -> bool:
-        return self._within_order_time() and value.source_stamp_ns < self._value.source_stamp_ns
-
-    def _loses_tie(self, value: M) -> bool:
-        return (
-            self._keep_on_tie is not None
-            and self._within_order_time()
-            and value.source_stamp_ns == self._value.source_stamp_ns
-            and self._keep_on_tie(self._value, value)
-        )
-
-    def _within_order_time(self) -> bool:
+        held = self._value
         return (
             self._by_capture_s is not None
-            and self._value is not None
+            and held is not None
+            and value.source_stamp_ns < held.source_stamp_ns
             and time.monotonic() - self._received_at < self._by_capture_s
         )
 
@@ -286,15 +268,14 @@ class ServiceRuntime:
         name: str,
         on_message: Callable[[M], None] | None = None,
         by_capture_s: float | None = None,
-        keep_on_tie: Callable[[M, M], bool] | None = None,
     ) -> LatestValue[M]:
         """Subscribe to a stream keeping only its newest sample (by capture stamp with
-        `by_capture_s`, ties settled by `keep_on_tie`: see `LatestValue`).
+        `by_capture_s`: see `LatestValue`).
 
         `on_message`, when given, runs in zenoh's thread after the sample is stored: it must
         be short and must not block (e.g. set an event, or note a stamp).
         """
-        target: LatestValue[M] = LatestValue(name, self.counters, by_capture_s, keep_on_tie)
+        target: LatestValue[M] = LatestValue(name, self.counters, by_capture_s)
 
         def deliver(message: M) -> None:
             if target.put(message) and on_message is not None:

@@ -21,11 +21,10 @@ reason. Pure: no zenoh, no environment, no clock of its own.
   not: the FIS takes skin, the riskier reading), or
   a person lost from view within nu*S of the robot (nobody measured, or only something
   further than they could have gone), then for `lost_person_hold_s` of valid measurements
-  whoever is seen meanwhile; the hold ends on the newest sighting within nu*S it saw, which
-  is then kept in view like any other. A monitor told that it joined a running cell (the
-  bridge held another FIS's override: this one restarted, or was added) holds as if a
-  person had been lost at the robot: their record went with the old process. The reason
-  says which.
+  whoever is seen meanwhile; a sighting within nu*S in the hold's last closest-point timeout
+  is kept in view when it ends, like any other. `hold_at_start` (the service's, which may
+  be a restart into a running cell) holds as if a person had been lost at the robot: whom
+  the process before held for went with it. The reason says which.
 
 With a region prediction (F-PREMO eq. 2: the predicted region closest to the robot), fresh
 and not "no region": the robot is slowed as if the hand were already in that region, k =
@@ -47,6 +46,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -255,12 +255,25 @@ class SafetyMonitor:
             return f"{what} stamped {-age:.3f} s in the future (clocks out of step?)"
         return None
 
-    def hold_as_joined(self) -> None:
-        """The bridge held another safety FIS's override when this one started (restarted,
-        or added): a person that one held the robot for, lost beside it, is not on record
-        here, so the hold starts as for a person lost at the robot, seen by nobody since."""
+    def hold_at_start(self) -> None:
+        """A service's monitor starts holding, as for a person lost at the robot: restarted
+        (or added as a replica) into a running cell, it cannot know whom the process before
+        it held the robot for, lost from view beside it."""
         if self._near is None:
             self._near = (-math.inf, 0.0)
+
+    def decide_least(
+        self,
+        measurements: Sequence[ClosestMeasurement],
+        robot: RobotStatus | None,
+        now_s: float,
+        prediction: ReachPrediction | None = None,
+    ) -> tuple[Decision, int]:
+        """The decision of least k over several measurements of one capture (sensor fusion
+        replicas that disagree), each decided in turn, and the index of its measurement."""
+        decisions = [self.decide(m, robot, now_s, prediction) for m in measurements]
+        chosen = min(range(len(decisions)), key=lambda i: decisions[i].k)
+        return decisions[chosen], chosen
 
     def _lost_person(self, closest: ClosestMeasurement) -> str | None:
         """Why the robot is held for a person last seen within nu*S, or None.
@@ -294,14 +307,20 @@ class SafetyMonitor:
                 self._lost_since += gap - self.config.closest_timeout_s
         self._last_lost_capture = max(self._last_lost_capture, closest.capture_s)
         if closest.capture_s - self._lost_since > self.config.lost_person_hold_s:
-            # The newest near sighting of the hold is the person to keep in view now: lost
-            # again at once (hidden again, by the arm say), they are held again.
-            self._near, self._near_in_hold, self._lost_since = self._near_in_hold, None, None
+            # Seen near at the end of the hold, they are the person to keep in view now:
+            # hidden again at once (by the arm, say), they are held for again. Sightings
+            # earlier in the hold do not carry over, or a flickering cluster within nu*S
+            # would hold the robot without end.
+            seen = self._near_in_hold
+            recent = seen is not None and (
+                closest.capture_s - seen[0] <= self.config.closest_timeout_s
+            )
+            self._near, self._near_in_hold, self._lost_since = seen if recent else None, None, None
             return self._lost_person(closest)
         if seen_s == -math.inf:
             hold_s = self.config.lost_person_hold_s
-            return (f"joined a running cell: held for {hold_s:.1f} s of measurements (a "
-                    "person lost from view before is not on record)")  # fmt: skip
+            return (f"starting: held for {hold_s:.1f} s of measurements (whom a process "
+                    "before this one lost from view is not on record)")  # fmt: skip
         return (f"person lost from view {distance:.2f} m from the robot "
                 f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
 

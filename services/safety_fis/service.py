@@ -3,6 +3,8 @@
 Consumes `perception/closest`, `robot/state`, `prediction/region` when a predictor runs, and
 `sim/clock` in lockstep (newest values); produces `safety/override` on every closest-point
 message and, in realtime, at least every heartbeat (in lockstep, on every clock tick too).
+Of several measurements of one capture (replicas of sensor fusion), the least k is sent;
+the monitor starts holding, for this may be a restart into a running cell.
 The decision itself is `SafetyMonitor` (pure); this module only wires it to the bus, keeps
 the measured reaction times (from the override in force in the robot states: how old its
 measurement was when the next took over) and reports them in the status.
@@ -41,6 +43,7 @@ from services.safety_fis.separation import SeparationParameters
 from services.safety_fis.settings import SafetyFisSettings
 
 log = logging.getLogger(__name__)
+MAX_SAME_CAPTURE = 8  # measurements of one capture decided on: more replicas than that is a fault
 SERVICE = "safety_fis"
 # Where along the reaction-and-stopping horizon the robot's path is sampled for a predicted
 # reach, besides now: a coarse sweep of the next path segment, not its swept volume.
@@ -81,6 +84,7 @@ class SafetyFis:
         self._settings = settings
         self._throttled = ThrottledLog(log)
         self._monitor = SafetyMonitor(monitor_config(settings))
+        self._monitor.hold_at_start()  # this may be a restart: see hold_at_start
         # A decision on every closest point; in lockstep also on every tick of the simulator's
         # clock, so that while perception is silent (its background capture, a crash) the
         # simulator still hears a fail-safe override for every frame.
@@ -89,9 +93,11 @@ class SafetyFis:
         # that is still fresh.
         newest_for = settings.closest_timeout_s
         self._closest = runtime.latest(keys.closest(settings.cell), ClosestPoints, "closest",
-                                       on_message=lambda _: self._wake.set(),
-                                       by_capture_s=newest_for,
-                                       keep_on_tie=riskier_closest)  # fmt: skip
+                                       on_message=self._note_closest,
+                                       by_capture_s=newest_for)  # fmt: skip
+        # Every measurement of the newest capture: replicas of sensor fusion may disagree.
+        self._capture_group: list[ClosestPoints] = []
+        self._group_lock = threading.Lock()
         self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state",
                                      on_message=self._note_applied)  # fmt: skip
         self._clock = None
@@ -113,11 +119,6 @@ class SafetyFis:
         self._decided_order: deque[int] = deque()
         self._in_force_source_ns = -1
         self._reaction_times: deque[float] = deque(maxlen=1024)
-        # Set by the first robot state when the bridge held an override made before this
-        # FIS's first (another FIS's: this one restarted, or joined a replica).
-        self._first_override_ns: int | None = None
-        self._state_seen = False
-        self._joined = False
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)
 
@@ -146,7 +147,7 @@ class SafetyFis:
         self._last = stop_now
         try:
             now_ns = self._now_ns(self._closest.peek(), self._robot.peek())
-            self._publish(self._message(stop_now, now_ns, now_ns))
+            self._override_pub.put(self._message(stop_now, now_ns, now_ns))
         except Exception:  # the bus itself failing: the bridge's watchdog stops the robot
             self._runtime.counters.add("publish_errors")
             self._throttled.warning("publish", "could not publish the stop", exc_info=True)
@@ -156,19 +157,14 @@ class SafetyFis:
         while self._reaction_times:
             self._monitor.record_reaction_time(self._reaction_times.popleft())
         now_ns = self._now_ns(closest, robot)
-        if self._joined:
-            self._joined = False
-            self._monitor.hold_as_joined()
-            hold_s = self._settings.lost_person_hold_s
-            log.info("joined a running cell (the bridge held another FIS's override): held "
-                     "for %.1f s of measurements first", hold_s)  # fmt: skip
         prediction = self._prediction.peek()
-        decision = self._monitor.decide(
-            None if closest is None else measurement(closest),
-            None if robot is None else self._robot_status(robot, prediction is not None),
-            now_ns / 1e9,
-            None if prediction is None else reach_prediction(prediction),
-        )  # fmt: skip
+        status = None if robot is None else self._robot_status(robot, prediction is not None)
+        reach = None if prediction is None else reach_prediction(prediction)
+        if closest is None:
+            decision = self._monitor.decide(None, status, now_ns / 1e9, reach)
+        else:
+            measurements = [measurement(m) for m in self._capture_of(closest)]
+            decision, _ = self._monitor.decide_least(measurements, status, now_ns / 1e9, reach)
         # A fail-safe stop rests on the absence of fresh data: it is as new as "now".
         fresh = closest is not None and decision.mode != "fail_safe"
         source_ns = closest.source_stamp_ns if fresh else now_ns
@@ -177,15 +173,30 @@ class SafetyFis:
             self._decided_order.append(source_ns)
             if len(self._decided_order) > 256:
                 self._decided.discard(self._decided_order.popleft())
-        self._publish(self._message(decision, now_ns, source_ns))
+        self._override_pub.put(self._message(decision, now_ns, source_ns))
         self._count(decision)
         self._last = decision
         return decision
 
-    def _publish(self, override: SpeedOverride) -> None:
-        if self._first_override_ns is None:
-            self._first_override_ns = override.stamp_ns
-        self._override_pub.put(override)
+    def _note_closest(self, message: ClosestPoints) -> None:
+        """In zenoh's thread: group the measurements of the newest capture, wake the loop."""
+        with self._group_lock:
+            group = self._capture_group
+            if group and group[0].source_stamp_ns == message.source_stamp_ns:
+                if len(group) < MAX_SAME_CAPTURE:
+                    group.append(message)
+                self._runtime.counters.add("same_capture.closest")
+            else:
+                self._capture_group = [message]
+        self._wake.set()
+
+    def _capture_of(self, closest: ClosestPoints) -> list[ClosestPoints]:
+        """Every measurement of the capture of `closest` that arrived (one per replica)."""
+        with self._group_lock:
+            group = list(self._capture_group)
+        if not group or group[0].source_stamp_ns != closest.source_stamp_ns:
+            return [closest]
+        return group if any(m is closest for m in group) else [*group, closest]
 
     def _now_ns(self, closest: ClosestPoints | None, robot: RobotState | None) -> int:
         """Wall time in realtime; in lockstep the simulator's clock: its newest tick, or a
@@ -217,23 +228,14 @@ class SafetyFis:
         return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
 
     def _note_applied(self, robot: RobotState) -> None:
-        """In zenoh's thread: whether the first state shows another FIS's override; when the
-        measurement in force changes, how old the one it replaces had grown (no blocking)."""
-        if not self._state_seen:
-            self._state_seen = True
-            self._joined = robot.override_age_s is not None and self._not_mine(robot)
+        """In zenoh's thread: when the measurement in force changes, note how old the one it
+        replaces had grown (no blocking)."""
         source_ns = robot.override_source_stamp_ns
         if source_ns is None or source_ns == self._in_force_source_ns:
             return
         replaced, self._in_force_source_ns = self._in_force_source_ns, source_ns
         if replaced in self._decided:
             self._reaction_times.append((robot.stamp_ns - replaced) / 1e9)
-
-    def _not_mine(self, robot: RobotState) -> bool:
-        """Whether the bridge's newest override was made before this FIS's first."""
-        made_ns = robot.stamp_ns - round(robot.override_age_s * 1e9)
-        first = self._first_override_ns
-        return first is None or made_ns < first - round(self._settings.max_clock_skew_s * 1e9)
 
     def _count(self, decision: Decision) -> None:
         counters = self._runtime.counters
@@ -280,15 +282,6 @@ class SafetyFis:
         if self._closest.peek() is None:
             return ("no closest-point message yet: the robot is held at k = 0",)
         return ()
-
-
-def riskier_closest(held: ClosestPoints, new: ClosestPoints) -> bool:
-    """Of two measurements of the same capture (sensor fusion replicas that disagree, one
-    just restarted say), whether the held one is the riskier: a person over nobody, the
-    nearer of two."""
-    if not held.present:
-        return False
-    return not new.present or held.distance_m <= new.distance_m
 
 
 def reach_prediction(message: RegionPrediction) -> ReachPrediction:

@@ -83,6 +83,16 @@ class ClosestSource:
         self._thread.join(2)
 
 
+def past_the_start_hold(publisher, overrides) -> None:
+    """Nobody in view until the FIS's hold at start (it may be a restart) is over."""
+    source = ClosestSource(publisher, None)
+    try:
+        wait_for(lambda: overrides and overrides[-1].reason == "no person in view",
+                 what="the hold at start over")  # fmt: skip
+    finally:
+        source.stop()
+
+
 def test_the_override_follows_the_separation_and_fails_safe(cell):
     publisher, overrides, states, _ = cell
     # No perception yet: the FIS still speaks, with k = 0 and the reason.
@@ -165,6 +175,7 @@ def test_the_reaction_time_counts_decisions_on_measurements_not_fail_safe_stops(
 
 def test_a_late_measurement_never_replaces_a_newer_one(cell):
     publisher, overrides, _, fis_runtime = cell
+    past_the_start_hold(publisher, overrides)
     newer = closest(1, 0.95)
     # A slower replica's measurement of the frame before, nobody near: k would rise.
     late = closest(2, 3.0).model_copy(
@@ -180,15 +191,17 @@ def test_a_late_measurement_never_replaces_a_newer_one(cell):
     assert late.source_stamp_ns not in decided
 
 
-def test_a_fis_joining_a_running_cell_holds_the_robot_before_it_lets_it_go(cell, isolated_session):
-    """A restarted (or added) FIS cannot know whom its predecessor held the robot for: the
-    bridge already holding an override, it holds for a lost person's time first."""
+def test_a_fis_restarted_into_a_running_cell_holds_the_robot_before_it_lets_it_go(
+    cell, isolated_session
+):
+    """A restarted (or added) FIS cannot know whom the process before held the robot for:
+    it holds for a lost person's time first, with the reason."""
     publisher, overrides, states, _ = cell
     wait_for(lambda: states and states[-1].override_age_s is not None, what="an override held")
     settings = SafetyFisSettings(cell=CELL, instance="fis2", mode="peer")
     runtime = ServiceRuntime("safety_fis", settings, session=isolated_session)
-    joined = SafetyFis(runtime, settings)
-    thread = threading.Thread(target=joined.run, daemon=True)
+    restarted = SafetyFis(runtime, settings)
+    thread = threading.Thread(target=restarted.run, daemon=True)
     thread.start()
     source = ClosestSource(publisher, None)  # nobody in view
 
@@ -198,11 +211,28 @@ def test_a_fis_joining_a_running_cell_holds_the_robot_before_it_lets_it_go(cell,
 
     try:
         first = wait_for(lambda: decided()[0] if decided() else None, what="fis2 deciding")
-        assert first.k == 0.0 and first.reason.startswith("joined a running cell"), first.reason
+        assert first.k == 0.0 and first.reason.startswith("starting: held for 1.0 s")
         wait_for(lambda: decided()[-1].k == 1.0, 10, "fis2 at full speed after the hold")
-        held = [o for o in decided() if o.reason.startswith("joined")]
+        held = [o for o in decided() if o.reason.startswith("starting")]
         assert held[-1].stamp_ns - held[0].stamp_ns >= 0.9e9
     finally:
         source.stop()
         runtime.close()
         thread.join(5)
+
+
+def test_replicas_measurements_of_one_capture_are_all_decided_on(cell):
+    """Two sensor fusion replicas measure one capture: one sees a person 0.3 m away, the
+    other (just restarted, say) nobody, and arrives last. The robot is stopped all the same."""
+    publisher, overrides, _, fis_runtime = cell
+    past_the_start_hold(publisher, overrides)
+    person = closest(1, 0.3)
+    nobody = closest(2, None).model_copy(update={"source_stamp_ns": person.source_stamp_ns})
+    publisher.put(encode(person))
+    publisher.put(encode(nobody))
+    counters = fis_runtime.counters
+    wait_for(lambda: counters.snapshot().get("same_capture.closest", 0) == 1, 5, "the tie")
+    capture = person.source_stamp_ns
+    on_it = wait_for(lambda: [o for o in overrides if o.source_stamp_ns == capture], 5,
+                     "a decision on the capture")  # fmt: skip
+    assert all(o.k == 0.0 for o in on_it), [(o.k, o.reason) for o in on_it]

@@ -2,10 +2,7 @@
 
 from types import SimpleNamespace
 
-from common.messages import ClosestPoints
 from common.runtime import Counters, LatestValue
-from services.safety_fis.service import riskier_closest
-from tests.message_samples import all_samples
 
 
 def _sample(capture_ns: int, distance_m: float) -> SimpleNamespace:
@@ -40,22 +37,3 @@ def test_by_arrival_the_last_sample_is_the_newest():
     assert counters.snapshot()["dropped.state"] == 1 and "out_of_order.state" not in (
         counters.snapshot()
     )
-
-
-def test_of_two_measurements_of_one_capture_the_riskier_is_kept():
-    """Two sensor fusion replicas disagree on a capture (one just restarted sees nobody):
-    whichever arrives last, the FIS decides on the person, and on the nearer of two."""
-    person = next(m for m in all_samples() if isinstance(m, ClosestPoints))
-    nobody = person.model_copy(update={"present": False})
-    further = person.model_copy(update={"distance_m": person.distance_m + 0.5})
-    for first, second in [(person, nobody), (nobody, person), (person, further),
-                          (further, person)]:  # fmt: skip
-        counters = Counters()
-        latest = LatestValue("closest", counters, by_capture_s=60.0, keep_on_tie=riskier_closest)
-        latest.put(first)
-        latest.put(second)
-        assert latest.peek() is person, (first.present, second.present)
-        dropped = counters.snapshot().get("same_capture.closest", 0)
-        assert dropped == (0 if second is person else 1)
-    newer = nobody.model_copy(update={"source_stamp_ns": person.source_stamp_ns + 1})
-    assert latest.put(newer) and latest.peek() is newer  # a newer capture is taken as it is

@@ -184,23 +184,58 @@ def test_a_person_seen_near_during_the_hold_is_held_for_when_lost_again():
     assert _lost_frames(monitor, 10.0, 40, far)[31:] == [1.0] * 9
 
 
-def _nobody_after_start(joined: bool) -> list[float]:
+def _nobody_after_start(hold: bool) -> list:
     monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
-    if joined:
-        monitor.hold_as_joined()
+    if hold:
+        monitor.hold_at_start()
     first = monitor.decide(ClosestMeasurement(9.99, present=False), ROBOT, 10.0)
     return [first, *_lost_frames(monitor, 10.02, 32)]
 
 
-def test_a_monitor_joining_a_running_cell_holds_the_robot_first():
-    # Restarted (or added) while the bridge holds another FIS's override: a person that one
-    # was holding for, lost beside the robot, is not on record any more.
-    first, *ks = _nobody_after_start(joined=True)
-    assert first.k == 0.0 and first.reason.startswith("joined a running cell: held for 1.0 s")
+def test_a_monitor_holding_at_start_holds_for_a_lost_persons_time():
+    # The service's monitor may be a restart into a running cell: a person the process
+    # before held the robot for, lost beside it, is not on record any more.
+    first, *ks = _nobody_after_start(hold=True)
+    assert first.k == 0.0 and first.reason.startswith("starting: held for 1.0 s")
     assert ks[:30] == [0.0] * 30 and ks[-1] == 1.0
-    # A cell started afresh has no one on record to lose.
-    first, *ks = _nobody_after_start(joined=False)
+    first, *ks = _nobody_after_start(hold=False)  # the scenario runner's: no hold
     assert first.k == 1.0 and ks == [1.0] * 32
+
+
+def test_a_sighting_early_in_the_hold_does_not_carry_over():
+    # Seen near once, early in the hold, then never again: a flickering cluster within
+    # nu*S must not hold the robot without end.
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    monitor.decide(_closest(distance=0.4, capture_s=9.98), ROBOT, 10.0)
+    once = lambda t: (_closest(distance=0.4, capture_s=t) if 10.3 < t < 10.34  # noqa: E731
+                      else ClosestMeasurement(t, present=False))  # fmt: skip
+    assert _lost_frames(monitor, 10.0, 40, once)[31:] == [1.0] * 9
+
+
+def _approaching(distance, speed=0.0, sigma=0.1, temperature=34.0):
+    return _closest(distance=distance, v_h=(-speed, 0.0, 0.0), velocity_sigma=sigma,
+                    temperature=temperature)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("first", "second"),
+    [(_approaching(1.0), _approaching(1.05, speed=1.6)),  # further, but coming
+     (_approaching(1.0, temperature=22.0), _approaching(1.0, speed=1.6)),
+     (_approaching(1.0), _approaching(1.02, sigma=1.6))],  # a new track: the ISO speed
+)  # fmt: skip
+def test_of_replicas_measurements_of_one_capture_the_least_k_is_taken(first, second):
+    ks = [SafetyMonitor().decide(m, ROBOT, 10.0).k for m in (first, second)]
+    assert ks[1] < ks[0]  # the nearer or colder is not the riskier
+    for order in ((first, second), (second, first)):
+        decision, chosen = SafetyMonitor().decide_least(list(order), ROBOT, 10.0)
+        assert decision.k == min(ks) and order[chosen] is second
+
+
+def test_replicas_that_disagree_whether_anyone_is_there_stop_the_robot():
+    nobody = ClosestMeasurement(9.98, present=False)
+    for order in ((_closest(distance=0.6), nobody), (nobody, _closest(distance=0.6))):
+        decision, _ = SafetyMonitor().decide_least(list(order), ROBOT, 10.0)
+        assert decision.k < 1.0
 
 
 @pytest.mark.parametrize("reading_c", [0.0, -40.0, 95.0, math.nan, None])
