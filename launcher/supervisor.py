@@ -71,6 +71,8 @@ def free_port() -> int:
 def port_in_use(port: int) -> OSError | None:
     """Why the router could not listen on this loopback port, or None when it can."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        # As a listener binds: connections of a cell just stopped (TIME_WAIT) do not count.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind(("127.0.0.1", port))
         except OSError as error:
