@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextvars
 import json
+import math
 import os
 import re
 import socket
@@ -168,6 +169,17 @@ def build_parser(
     for name, field in settings_cls.model_fields.items():
         _add_option(parser, name, field)
     return parser
+
+
+def seconds_argument(text: str) -> float:
+    """An argparse type: a finite duration above 0, or a usage error naming the text."""
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise argparse.ArgumentTypeError(f"seconds above 0 s, not {text!r}")
+    return seconds
 
 
 def _shown(default: Any) -> str:

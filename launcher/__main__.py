@@ -10,23 +10,27 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from common.runtime import configure_logging
+from common.settings import seconds_argument
+
+
+def _is_port(text: str) -> bool:
+    return text.isdigit() and 0 < int(text) < 65536
 
 
 def _host_port(text: str) -> str:
     host, _, port = text.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+    if not host or not _is_port(port):
         raise argparse.ArgumentTypeError(f"not HOST:PORT: {text!r}")
     return text
 
 
 def _port(text: str) -> int:
-    if not text.isdigit() or not 0 < int(text) < 65536:
+    if not _is_port(text):
         raise argparse.ArgumentTypeError(f"not a port (1-65535): {text!r}")
     return int(text)
 
@@ -93,16 +97,6 @@ def _refuse(reason: str) -> int:
     return 2
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be finite and above 0 s, got {text}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m launcher",
@@ -130,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "demo":
             p.add_argument(
                 "--duration",
-                type=_positive_seconds,
+                type=seconds_argument,
                 default=20.0,
                 help="scenario length in seconds (default 20)",
             )

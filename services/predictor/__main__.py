@@ -22,7 +22,6 @@ exit_cleanly_on_signals()
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import math  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -30,7 +29,7 @@ from pathlib import Path  # noqa: E402
 import zenoh  # noqa: E402
 
 from common.runtime import configure_logging, run_service  # noqa: E402
-from common.settings import load_settings  # noqa: E402
+from common.settings import load_settings, seconds_argument  # noqa: E402
 from services.predictor.features import FeatureConfig  # noqa: E402
 from services.predictor.labelling import LabelConfig  # noqa: E402
 from services.predictor.service import SERVICE, Predictor  # noqa: E402
@@ -63,7 +62,7 @@ def parser() -> argparse.ArgumentParser:
 
     record = commands.add_parser("record", help="record clusters and start marks from the bus")
     record.add_argument("--out", type=Path, required=True, help="recording file (.npz)")
-    record.add_argument("--duration", type=_seconds, default=60.0, help="seconds to record")
+    record.add_argument("--duration", type=seconds_argument, default=60.0, help="seconds to record")
     record.add_argument(
         "--keyboard", action="store_true", help="mark starts by typing a region number and Enter"
     )
@@ -191,17 +190,6 @@ def _count(text: str, what: str) -> int:
     if count < 1:
         raise argparse.ArgumentTypeError(f"{what}: a whole number of at least 1, not {text!r}")
     return count
-
-
-def _seconds(text: str) -> float:
-    """A finite duration above 0 from the command line, or a usage error."""
-    try:
-        seconds = float(text)
-    except ValueError:
-        seconds = math.nan
-    if not (math.isfinite(seconds) and seconds > 0):
-        raise argparse.ArgumentTypeError(f"seconds above 0, not {text!r}")
-    return seconds
 
 
 def _max_features(text: str) -> str | int:
