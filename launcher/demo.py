@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 IDENTITIES = (*ALL_SERVICES, "launcher")
 MISSING_STAGE_ISSUE = {"sensor_fusion": 3, "safety_fis": 4, "predictor": 5}
 SENSOR_FUSION_START_S = 60.0
+WARM_UP_S = 5.0  # after the first measured override
 
 
 def start_cell(
@@ -282,37 +283,63 @@ def build_summary(observer, statuses, codes, alive, services, duration_s, interr
         return summary
     summary["received_by_observer"] = {k: s.summary() for k, s in sorted(observer.streams.items())}
     series = observer.k_series
-    ks = np.array([k for _, k, _, _ in series]) if series else np.zeros(0)
-    summary["robot"] = {
-        "cycles": series[-1][2] if series else 0,
-        "k_mean": round(float(ks.mean()), 3) if ks.size else None,
-        "time_stopped_fraction": round(float((ks == 0).mean()), 3) if ks.size else None,
-        "k_over_time": _per_second(series),
+    summary["robot"] = {"cycles": series[-1][2] if series else 0,
+                        **_speed_figures(series), "k_over_time": _per_second(series)}  # fmt: skip
+    summary.update(_latency_figures(observer))
+    summary.update(_truth_figures(observer))
+    summary["predictor"] = _predictor_summary(observer, statuses)
+    return summary
+
+
+def _latency_figures(observer: CellObserver) -> dict:
+    """Capture-to-applied latency, over the whole demo and after its warm-up (as the latency
+    benchmark leaves out: the FIS's start hold and the first frames are start-up, not the
+    cell's steady state), with the robot's speed figures over the same stretch."""
+    latency = observer.override_latency
+    if not latency:
+        return {"capture_to_override_applied_ms":
+                "no override was applied: the safety FIS is not running",
+                "after_warm_up": None}  # fmt: skip
+    steady_s = latency[0][0] + WARM_UP_S
+    steady_latency = [ms for t, ms in latency if t >= steady_s]
+    after_warm_up = {
+        "from_s": round(steady_s, 1),
+        **_speed_figures([row for row in observer.k_series if row[0] >= steady_s]),
+        "capture_to_override_applied_ms": _percentiles(steady_latency) if steady_latency else None,
     }
-    lat = np.array(observer.override_latency_ms)
-    summary["capture_to_override_applied_ms"] = (
-        {
-            "p50": round(float(np.percentile(lat, 50)), 3),
-            "p99": round(float(np.percentile(lat, 99)), 3),
-        }
-        if lat.size
-        else "no override was applied: the safety FIS is not running"
-    )
+    return {"capture_to_override_applied_ms": _percentiles([ms for _, ms in latency]),
+            "after_warm_up": after_warm_up}  # fmt: skip
+
+
+def _speed_figures(series: list[tuple[float, float, int, str]]) -> dict:
+    ks = np.array([k for _, k, _, _ in series])
+    if not ks.size:
+        return {"k_mean": None, "time_stopped_fraction": None}
+    return {"k_mean": round(float(ks.mean()), 3),
+            "time_stopped_fraction": round(float((ks == 0).mean()), 3)}  # fmt: skip
+
+
+def _percentiles(latency_ms: list[float]) -> dict:
+    return {"p50": round(float(np.percentile(latency_ms, 50)), 3),
+            "p99": round(float(np.percentile(latency_ms, 99)), 3),
+            "overrides": len(latency_ms)}  # fmt: skip
+
+
+def _truth_figures(observer: CellObserver) -> dict:
+    figures: dict = {"perceived_distance_error_m": None}
     errors = np.abs(np.array(observer.distance_errors_m))
-    summary["perceived_distance_error_m"] = None
     if errors.size:
-        summary["perceived_distance_error_m"] = {
+        figures["perceived_distance_error_m"] = {
             "median": round(float(np.median(errors)), 3),
             "p95": round(float(np.percentile(errors, 95)), 3),
             "pairs": int(errors.size),
         }
     distances = [d for _, d, _ in observer.truth_series if d is not None]
-    summary["true_min_distance_m"] = round(min(distances), 3) if distances else None
+    figures["true_min_distance_m"] = round(min(distances), 3) if distances else None
     moving = observer.true_distances_moving_m
-    summary["true_min_distance_moving_m"] = round(min(moving), 3) if moving else None
-    summary["reaches_seen"] = sorted({r for _, _, r in observer.truth_series if r >= 0})
-    summary["predictor"] = _predictor_summary(observer, statuses)
-    return summary
+    figures["true_min_distance_moving_m"] = round(min(moving), 3) if moving else None
+    figures["reaches_seen"] = sorted({r for _, _, r in observer.truth_series if r >= 0})
+    return figures
 
 
 def _predictor_summary(observer: CellObserver, statuses) -> dict:
@@ -345,14 +372,21 @@ def render_markdown(summary: dict) -> str:
     if robot:
         lines.append(
             f"Robot: {robot['cycles']} cycles, mean k {robot['k_mean']}, stopped "
-            f"{100 * (robot['time_stopped_fraction'] or 0):.0f} % of the time"
+            f"{_percent(robot['time_stopped_fraction'])} of the time"
         )
         if "safety_fis" in summary["stages_not_built_yet"]:
             lines.append("  (held still by its watchdog: no safety FIS, no override, no motion)")
     latency = summary.get("capture_to_override_applied_ms")
     if isinstance(latency, dict):
-        latency = f"p50 {latency['p50']:.1f} ms, p99 {latency['p99']:.1f} ms"
+        latency = _latency_text(latency)
     lines.append(f"Capture-to-override-applied latency (measured overrides): {latency}")
+    steady = summary.get("after_warm_up")
+    if steady:
+        lines.append(
+            f"From {steady['from_s']:.1f} s (5 s after the first measured override): mean k "
+            f"{steady['k_mean']}, stopped {_percent(steady['time_stopped_fraction'])}, "
+            f"latency {_latency_text(steady['capture_to_override_applied_ms'])}"
+        )
     lines += [
         "",
         "| stream | received | rate Hz | latency p50 ms | p99 ms |",
@@ -389,6 +423,17 @@ def render_markdown(summary: dict) -> str:
         lines += [f"  predictor: {note}" for note in predictor["notes"]]
     lines.append(f"Exit codes: {summary['exit_codes']}")
     return "\n".join(lines) + "\n"
+
+
+def _percent(fraction: float | None) -> str:
+    return "n/a" if fraction is None else f"{100 * fraction:.0f} %"
+
+
+def _latency_text(latency: dict | None) -> str:
+    if latency is None:
+        return "none measured"
+    return (f"p50 {latency['p50']:.1f} ms, p99 {latency['p99']:.1f} ms "
+            f"({latency['overrides']} overrides)")  # fmt: skip
 
 
 def write_outputs(out_dir: Path, summary: dict, observer: CellObserver | None) -> None:

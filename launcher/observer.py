@@ -65,7 +65,8 @@ class CellObserver:
         self.truth_series: list[tuple[float, float | None, int]] = []
         # True distances while the robot moved (its newest state's applied k above 0).
         self.true_distances_moving_m: list[float] = []
-        self.override_latency_ms: list[float] = []
+        # (t, ms): capture to applied, per override made on a measurement.
+        self.override_latency: list[tuple[float, float]] = []
         self.latest_depth: dict[str, DepthFrame] = {}
         self.latest_thermal: dict[str, ThermalFrame] = {}
         self._start = time.monotonic()
@@ -126,7 +127,7 @@ class CellObserver:
             source = state.override_source_stamp_ns
             if (source is not None and source != self._last_override_source
                     and source in self._true_region):  # fmt: skip
-                self.override_latency_ms.append((state.stamp_ns - source) / 1e6)
+                self.override_latency.append((t, (state.stamp_ns - source) / 1e6))
             self._last_override_source = source
 
     def _on_truth(self, sample: zenoh.Sample) -> None:
