@@ -54,7 +54,7 @@ def main() -> None:
     cameras, thermal, geometry, spheres, links = build(args.seed)
     cell = Workcell(ProceduralEpisodes(args.seed), seed=args.seed + 1)
     sim_frames = [cell.step(5.0 + i / 30, geometry) for i in range(args.frames)]
-    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, thermal_viewpoint="kinect")
     stages: dict[str, list[float]] = {}
     totals, counts = [], []
     for i, frames in enumerate(sim_frames):

@@ -16,6 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from common.codec import ArraySpec
 
+# A workcell camera further than this from the cell origin is a pose in the wrong unit.
+MAX_CAMERA_DISTANCE_M = 20.0
+
 Vector3 = Annotated[np.ndarray, ArraySpec("f8", (3,), "m")]
 Pose = Annotated[np.ndarray, ArraySpec("f8", (4, 4), "m")]
 JointVector = Annotated[np.ndarray, ArraySpec("f8", (None,), "rad")]
@@ -80,6 +83,25 @@ class CameraInfo(Message):
     max_range_m: NonNegative
     rate_hz: Annotated[float, Field(gt=0)]
     mounted_with: Name | None = None
+
+    @model_validator(mode="after")
+    def _rigid_pose(self):
+        # A pose that is no rigid motion (a scaled rotation, a translation in millimetres)
+        # still segments the person, but puts their points far from where they are.
+        pose = self.pose_cell_from_camera
+        rotation = pose[:3, :3]
+        if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-4) or (
+            np.linalg.det(rotation) <= 0
+        ):
+            raise ValueError("pose_cell_from_camera: its rotation is not a rotation")
+        if not np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0)):
+            raise ValueError("pose_cell_from_camera: its last row is not (0, 0, 0, 1)")
+        if np.linalg.norm(pose[:3, 3]) > MAX_CAMERA_DISTANCE_M:
+            raise ValueError(
+                f"pose_cell_from_camera: the camera {np.linalg.norm(pose[:3, 3]):.1f} m from "
+                f"the cell origin (more than {MAX_CAMERA_DISTANCE_M:.0f} m: millimetres?)"
+            )
+        return self
 
 
 class RobotState(Message):

@@ -10,7 +10,9 @@ pose_cell_from_camera); produces
 - `rgb_ma`: the fused 8-bit image the detector is trained on, R = temperature normalised over
   [30, 40] C, G = depth normalised over [0.5, 6] m, B = 0;
 - `temperatures_at`: the temperature of cell-frame points (the thermal point cloud), NaN for
-  points the thermal camera does not see.
+  points the thermal camera does not see;
+- `sees_point`: whether a depth camera sees a point itself, not something nearer in front of
+  it (beside the thermal camera: whether a reading there is of the point).
 """
 
 from __future__ import annotations
@@ -118,3 +120,18 @@ def temperatures_at(
         seen &= (nearest <= 0) | (z <= nearest + occlusion_tolerance_m)
     out[seen] = temperature_c[row[seen], col[seen]]
     return out
+
+
+def sees_point(
+    point_cell: NDArray[np.floating],
+    depth_mm: NDArray[np.uint16],
+    camera: Pinhole,
+    tolerance_m: float = 0.05,
+) -> bool:
+    """Whether the camera's reading where the point projects is the point (not nearer than
+    it by more than the tolerance); outside its view or without a reading, it is not seen."""
+    col, row, z, inside = project(np.reshape(point_cell, (1, 3)), camera)
+    if not inside[0]:
+        return False
+    reading_m = float(depth_mm[row[0], col[0]]) / 1000.0
+    return reading_m > 0.0 and reading_m >= z[0] - tolerance_m

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from common.camera import CameraIntrinsics
 from services.sensor_fusion.closest import ClosestPair, closest_pair
 from services.sensor_fusion.clustering import ClusterTracker, euclidean_clusters
-from services.sensor_fusion.fusion import Pinhole, temperatures_at
+from services.sensor_fusion.fusion import Pinhole, sees_point, temperatures_at
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
     foreground_mask,
@@ -69,6 +69,14 @@ class DepthCamera:
     pose_cell_from_camera: NDArray[np.float64]
     background: BackgroundModel
 
+    # The pinhole fields `project` reads.
+    width = property(lambda self: self.intrinsics.width)
+    height = property(lambda self: self.intrinsics.height)
+    fx = property(lambda self: self.intrinsics.fx)
+    fy = property(lambda self: self.intrinsics.fy)
+    cx = property(lambda self: self.intrinsics.cx)
+    cy = property(lambda self: self.intrinsics.cy)
+
 
 @dataclass(frozen=True)
 class HumanCluster:
@@ -108,10 +116,15 @@ class PerceptionPipeline:
         cameras: dict[str, DepthCamera],
         thermal_camera: Pinhole | None = None,
         verdicts: VerdictBook | None = None,
+        *,
+        thermal_viewpoint: str | None = None,
     ) -> None:
         self.config = config
         self.cameras = cameras
         self.thermal_camera = thermal_camera
+        # The depth camera beside the thermal camera: the closest point's temperature counts
+        # only where it sees that point itself (else the reading is of what hides it).
+        self.thermal_viewpoint = thermal_viewpoint
         self.verdicts = verdicts or VerdictBook()
         self._ids = ClusterTracker(voxel_m=config.cluster_tolerance_m)
         self._tracker = ClosestPointTracker()
@@ -144,8 +157,7 @@ class PerceptionPipeline:
         tracked, temperature = None, None
         if pair is not None:
             tracked = self._tracker.update(pair.human_point, time_s, owner.cluster_id)
-            t = float(owner.temperatures_c[pair.point_index])
-            temperature = t if np.isfinite(t) else None
+            temperature = self._closest_temperature(owner, pair, depth_mm)
         else:
             self._tracker.reset()
         watch.lap("kalman")
@@ -153,6 +165,17 @@ class PerceptionPipeline:
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
             watch.ms, count,
         )  # fmt: skip
+
+    def _closest_temperature(self, owner: HumanCluster, pair: ClosestPair, depth_mm: dict):
+        """The thermal reading at the closest point, or None (the FIS then takes skin): none
+        there, or the point hidden from the thermal camera, as the depth camera beside it
+        shows (a bar or the arm in front: its temperature is not the person's)."""
+        reading = float(owner.temperatures_c[pair.point_index])
+        camera = self.cameras.get(self.thermal_viewpoint or "")
+        frame = depth_mm.get(self.thermal_viewpoint or "")
+        if not np.isfinite(reading) or camera is None or frame is None:
+            return None
+        return reading if sees_point(pair.human_point, frame, camera) else None
 
     def _foreground_points(self, depth_mm: dict, watch: _Stopwatch) -> NDArray[np.float32]:
         parts = []

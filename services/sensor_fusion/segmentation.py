@@ -18,6 +18,7 @@ no clock, no zenoh.
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,7 @@ DEFAULT_HOLE_FILL_PX = 4
 DEFAULT_NOISE_FLOOR_M = (0.0015, 0.0015)
 MAD_TO_SIGMA = 1.4826  # the MAD of a Gaussian is 0.6745 sigma
 UINT16_MAX = np.iinfo(np.uint16).max
+UNSEEN_STRIDE_PX = 4  # the unseen share on a sparse grid: within a percent, a tenth the cost
 _KEY_BITS = 21  # three signed voxel indices packed into one int64 sort key
 _KEY_HALF = 1 << (_KEY_BITS - 1)
 
@@ -76,6 +78,9 @@ class BackgroundModel:
     reference_mm: F32 = field(init=False, repr=False)
     reference_noise_mm: F32 = field(init=False, repr=False)
     _limits: dict[tuple[float, float], U16] = field(init=False, default_factory=dict, repr=False)
+    _far_limits: dict[tuple[float, float], tuple[U16, BoolArray]] = field(
+        init=False, default_factory=dict, repr=False
+    )
 
     def __post_init__(self) -> None:
         for name in ("median_mm", "noise_mm", "valid_fraction"):
@@ -136,6 +141,21 @@ class BackgroundModel:
             self._limits[key] = limit
         return limit
 
+    def far_limit_mm(self, eps_bs_m: float, noise_k: float) -> tuple[U16, BoolArray]:
+        """On the unseen-share grid: the depth (mm) a reading beyond which no longer shows
+        the background, and the reliable pixels it applies to; cached per threshold."""
+        key = (float(eps_bs_m), float(noise_k))
+        cached = self._far_limits.get(key)
+        if cached is None:
+            grid = (slice(None, None, UNSEEN_STRIDE_PX),) * 2
+            median, noise = self.median_mm[grid], self.noise_mm[grid]
+            margin = np.fmax(np.float32(eps_bs_m * 1000.0), np.float32(noise_k) * noise)
+            seen = self.reliable[grid] & np.isfinite(median)
+            far = np.clip(np.nan_to_num(np.ceil(median + margin), nan=UINT16_MAX), 0, UINT16_MAX)
+            cached = (far.astype(np.uint16), seen)
+            self._far_limits[key] = cached
+        return cached
+
     def save(self, path: str | Path) -> None:
         """Write the model as a compressed ``.npz`` with a versioned JSON header."""
         header = {
@@ -144,12 +164,17 @@ class BackgroundModel:
             "neighbourhood_px": self.neighbourhood_px, "hole_fill_px": self.hole_fill_px,
             "max_range_mm": self.max_range_mm,
         }  # fmt: skip
-        # A file object keeps the exact path: np.savez would append ".npz" to a bare name.
-        with open(path, "wb") as out:
+        # Written beside and renamed into place: a crash mid-write leaves the old file or
+        # none, never a truncated one. A file object keeps the exact path (np.savez would
+        # append ".npz" to a bare name).
+        path = Path(path)
+        partial = path.with_name(path.name + ".partial")
+        with open(partial, "wb") as out:
             np.savez_compressed(
                 out, header=np.array(json.dumps(header)), median_mm=self.median_mm,
                 noise_mm=self.noise_mm, valid_fraction=self.valid_fraction,
             )  # fmt: skip
+        os.replace(partial, path)
 
     @classmethod
     def load(
@@ -314,6 +339,32 @@ def foreground_mask(
     mask = depth < background.limit_mm(eps_bs_m, noise_k)
     mask &= depth != 0
     return mask
+
+
+def unseen_background_fraction(
+    depth_mm: U16,
+    background: BackgroundModel,
+    eps_bs_m: float = DEFAULT_EPS_BS_M,
+    *,
+    noise_k: float = DEFAULT_NOISE_K,
+) -> float:
+    """The share of the background's reliable pixels a frame no longer shows: no reading, or
+    a reading beyond the background by more than the foreground margin. Someone in the cell
+    only ever hides the background (nearer); a camera gone blind (emitter off, lens covered,
+    a driver fault) or reading in another unit shows no foreground at all, an empty cell.
+    Taken on every `UNSEEN_STRIDE_PX`-th row and column."""
+    depth = np.asarray(depth_mm)
+    if depth.shape != background.shape:
+        raise ValueError(f"depth {depth.shape} for a background of {background.shape}")
+    far, seen = background.far_limit_mm(eps_bs_m, noise_k)
+    total = int(np.count_nonzero(seen))
+    if total == 0:
+        return 0.0
+    sample = depth[::UNSEEN_STRIDE_PX, ::UNSEEN_STRIDE_PX]
+    # uint16 arithmetic: a reading of 0 wraps to the largest value, so one comparison
+    # catches both "no reading" and "beyond the background".
+    unseen = (sample - np.uint16(1)) >= far
+    return float(np.count_nonzero(unseen & seen)) / total
 
 
 def pixels_to_cell_points(

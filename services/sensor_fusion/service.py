@@ -19,6 +19,7 @@ import math
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ from services.sensor_fusion.pipeline import (
     PerceptionPipeline,
     thin_points,
 )
-from services.sensor_fusion.segmentation import BackgroundModel
+from services.sensor_fusion.segmentation import BackgroundModel, unseen_background_fraction
 from services.sensor_fusion.settings import SensorFusionSettings
 from services.sensor_fusion.tracking import robot_point_velocity
 from services.sensor_fusion.validation import VerdictBook
@@ -60,7 +61,17 @@ SERVICE = "sensor_fusion"
 # robot-state timeout): the robot's spheres would be where it was, not where it is.
 MAX_ROBOT_STATE_GAP_S = 0.05
 STALE_CAMERA_S = 0.5
+# Frames this much older than the last frame set mean a clock step, not a late frame.
+CLOCK_STEP_S = 1.0
 INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
+# A robot state closer than this to the frames is taken as it is (125 Hz: usually within 4 ms).
+EXTRAPOLATE_FROM_S = 0.001
+
+
+@dataclass(frozen=True)
+class RobotAtCapture:
+    state: RobotState
+    q: np.ndarray  # the state's joints moved on to the capture
 
 
 class SensorFusion:
@@ -155,7 +166,7 @@ class SensorFusion:
 
     def _frame_set(self) -> dict[str, DepthFrame] | None:
         """The newest depth frames that belong together, once per frame set."""
-        unknown = self._frames.keys() - self._infos.keys()
+        unknown = self._cameras_without_info()
         if unknown:
             # A camera sending frames without its info (a lost info message) is a camera
             # whose view cannot be used: nothing is published until its info comes.
@@ -170,6 +181,15 @@ class SensorFusion:
         if not frames:
             return None
         newest = max(f.source_stamp_ns for f in frames.values())
+        if newest <= self._last_set_ns - CLOCK_STEP_S * 1e9:
+            # The last set's stamp is out of reach: one frame was stamped ahead (a camera's
+            # clock stepped) or the clocks stepped back. Waiting for it would be silence
+            # for good; the tracker restarts on the step.
+            self._runtime.counters.add("frame_sets_after_clock_step")
+            self._throttled.warning("clock_step", "frames %.1f s older than the last frame "
+                                    "set: a clock step; taking frames from now on",
+                                    (self._last_set_ns - newest) / 1e9)  # fmt: skip
+            self._last_set_ns = -1
         if newest <= self._last_set_ns:
             return None
         tolerance = self._settings.frame_set_tolerance_s * 1e9
@@ -192,6 +212,21 @@ class SensorFusion:
             return None
         return members
 
+    def _cameras_without_info(self) -> set[str]:
+        """Cameras sending frames without their info; one silent for `STALE_CAMERA_S` since
+        (a stray sample, a retired camera) is forgotten, not waited for."""
+        frames = dict(self._frames)
+        newest = max((f.source_stamp_ns for f in frames.values()), default=0)
+        unknown = set()
+        for camera in frames.keys() - self._infos.keys():
+            if newest - frames[camera].source_stamp_ns > STALE_CAMERA_S * 1e9:
+                log.warning("forgetting camera %s: it sent frames without camera info and "
+                            "has been silent for over %.1f s", camera, STALE_CAMERA_S)  # fmt: skip
+                self._frames.pop(camera, None)
+            else:
+                unknown.add(camera)
+        return unknown
+
     def _silence(self, cameras: set[str], now_ns: int) -> str:
         """How long each camera has been silent, for the log: a camera announced that never
         sent a frame holds the robot stopped until it does."""
@@ -211,10 +246,7 @@ class SensorFusion:
         if checked and self._wait_for_empty_cell(frames, missing):
             return False
         for camera in missing:
-            captured = self._capture.setdefault(camera, [])
-            captured.append(np.array(frames[camera].depth_mm))
-            if len(captured) >= self._settings.background_frames:
-                self._fit_background(camera, captured)
+            self._capture_background(camera, frames[camera].depth_mm)
         self._take_in_backgrounds()
         # A set the check ran the pipeline on is not run again (its tracker would see dt = 0).
         pipeline = self._pipeline
@@ -249,7 +281,10 @@ class SensorFusion:
     def _reason_to_wait(self, frames: dict[str, DepthFrame]) -> str | None:
         perceived = self._perceive(frames)
         if perceived is None:
-            return "no robot state near the frames to tell the robot from a person"
+            return (
+                "the cameras running cannot vouch for an empty cell (no robot state "
+                "near the frames, or a camera blind)"
+            )
         result, _, stamp_ns, heat = perceived
         self._submit_person_check(result, frames, heat, stamp_ns)
         people = sum(cluster.label != "not_person" for cluster in result.clusters)
@@ -266,21 +301,35 @@ class SensorFusion:
             return False
         try:
             self._backgrounds[camera] = BackgroundModel.load(path, camera_id=camera, shape=shape)
-        except (ValueError, OSError) as exc:
-            log.warning("cannot use %s (%s): capturing a new background", path, exc)
+        except Exception as exc:  # a truncated or corrupt file raises whatever numpy meets
+            log.warning("cannot use %s (%s: %s): capturing a new background", path,
+                        type(exc).__name__, exc)  # fmt: skip
             self._capture[camera] = []
             return False
         log.info("background of %s loaded from %s", camera, path)
         return True
 
-    def _fit_background(self, camera: str, frames: list[np.ndarray]) -> None:
-        model = BackgroundModel.fit(frames, camera)
-        path = self._background_path(camera)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        model.save(path)
-        self._backgrounds[camera] = model
+    def _capture_background(self, camera: str, depth_mm: np.ndarray) -> None:
+        captured = self._capture.setdefault(camera, [])
+        if captured and captured[0].shape != depth_mm.shape:
+            log.warning("frames of %s changed shape from %s to %s: capturing its background "
+                        "again", camera, captured[0].shape, depth_mm.shape)  # fmt: skip
+            captured.clear()
+        captured.append(np.array(depth_mm))
+        if len(captured) < self._settings.background_frames:
+            return
+        self._backgrounds[camera] = BackgroundModel.fit(captured, camera)
         del self._capture[camera]
-        log.info("background of %s fitted on %d frames, saved to %s", camera, len(frames), path)
+        path = self._background_path(camera)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._backgrounds[camera].save(path)
+        except OSError as exc:
+            # The model is in use; a restart will have to capture it again.
+            log.warning("background of %s fitted but not saved (%s)", camera, exc)
+            return
+        log.info("background of %s fitted on %d frames, saved to %s", camera, len(captured),
+                 path)  # fmt: skip
 
     def _depth_camera(self, camera: str) -> DepthCamera:
         info = self._infos[camera]
@@ -294,7 +343,9 @@ class SensorFusion:
         thermal = self._infos.get(self._settings.thermal_camera)
         verdicts = VerdictBook()
         self._start_person_check(thermal, verdicts)
-        return PerceptionPipeline(self._config, cameras, thermal, verdicts)
+        viewpoint = thermal.mounted_with if thermal is not None else None
+        return PerceptionPipeline(self._config, cameras, thermal, verdicts,
+                                  thermal_viewpoint=viewpoint)  # fmt: skip
 
     def _start_person_check(self, thermal: CameraInfo | None, verdicts: VerdictBook) -> None:
         weights = self._settings.detector_weights or DEFAULT_WEIGHTS
@@ -331,25 +382,66 @@ class SensorFusion:
             self._runtime.counters.add("frame_sets_without_robot_state")
             self._throttled.warning("robot", "no robot state near the frames: nothing published")
             return None
+        blind = self._blind_cameras(frames)
+        if blind:
+            # No foreground is not nobody when the camera no longer sees the cell.
+            self._runtime.counters.add("frame_sets_camera_blind")
+            self._throttled.warning("blind", "%s: nothing published", blind)
+            return None
         thermal = self._thermal
         heat = None
         if thermal is not None and abs(thermal.source_stamp_ns - oldest) <= 0.05e9:
             heat = thermal.temperature_c
+        q, spheres = self._robot_at(state, oldest)
         result = self._pipeline.process(
             {c: f.depth_mm for c, f in frames.items()},
-            np.asarray(state.link_spheres), np.asarray(state.sphere_link), oldest / 1e9, heat,
+            spheres, np.asarray(state.sphere_link), oldest / 1e9, heat,
         )  # fmt: skip
-        return result, state, oldest, heat
+        return result, RobotAtCapture(state, q), oldest, heat
+
+    def _blind_cameras(self, frames: dict[str, DepthFrame]) -> str:
+        """Why cameras of the set cannot vouch for an empty view, or ''."""
+        limit = self._settings.max_unseen_background
+        found = []
+        for camera, frame in frames.items():
+            background = self._backgrounds.get(camera)
+            if background is None:
+                continue
+            share = unseen_background_fraction(frame.depth_mm, background, self._config.eps_bs_m,
+                                               noise_k=self._config.noise_k)  # fmt: skip
+            if share > limit:
+                found.append(f"{camera} no longer shows {share:.0%} of its background (no "
+                             "reading, or beyond it): covered, blind or misreading")  # fmt: skip
+        return "; ".join(found)
+
+    def _mounted_model(self, state: RobotState):
+        """The robot model where the state's robot stands in the cell."""
+        base = state.tcp_pose @ np.linalg.inv(self._model.tcp_pose(state.q))
+        return self._model.with_base_transform(base)
+
+    def _robot_at(self, state: RobotState, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """The joints and link spheres at the capture: the state moved on by its joint
+        velocities over the gap between them, so the closest pair is to the robot as the
+        frames show it, not as it was up to `MAX_ROBOT_STATE_GAP_S` before."""
+        q, spheres = np.asarray(state.q), np.asarray(state.link_spheres)
+        gap_s = (stamp_ns - state.stamp_ns) / 1e9
+        if abs(gap_s) < EXTRAPOLATE_FROM_S:
+            return q, spheres
+        q_at = q + np.asarray(state.q_dot) * gap_s
+        centres, radii, _ = self._mounted_model(state).link_spheres(q_at)
+        if centres.shape[0] != spheres.shape[0]:  # another robot than the model: as it is
+            return q, spheres
+        return q_at, np.column_stack([centres, radii])
 
     def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
         perceived = self._perceive(frames)
         if perceived is None:
             return None
-        result, state, oldest, heat = perceived
+        result, robot, oldest, heat = perceived
         # The source stamp is the capture of the oldest camera frame used (latency is
         # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
         # The closest pair goes first: the safety FIS waits for it, the predictor does not.
-        self._closest_pub.put(self._closest_message(result, state, oldest))
+        self._closest_pub.put(self._closest_message(result, robot, oldest))
         self._humans_pub.put(self._humans_message(result, oldest))
         self._submit_person_check(result, frames, heat, oldest)
         return result
@@ -390,7 +482,7 @@ class SensorFusion:
             confidences=tuple(c.confidence for c in result.clusters),
         )
 
-    def _closest_message(self, result: Perception, state: RobotState, source: int):
+    def _closest_message(self, result: Perception, robot: RobotAtCapture, source: int):
         header = self._header(self._closest_pub, source)
         zero3, pair, tracked = np.zeros(3), result.closest, result.tracked
         if pair is None or tracked is None:
@@ -400,9 +492,8 @@ class SensorFusion:
                 link_index=-1, cluster_id=-1, human_temperature_c=None, tracked_point=zero3,
                 tracked_velocity=zero3, tracked_covariance=np.eye(6), robot_point_velocity=zero3,
             )  # fmt: skip
-        base = state.tcp_pose @ np.linalg.inv(self._model.tcp_pose(state.q))
-        model = self._model.with_base_transform(base)
-        v_robot = robot_point_velocity(model, state.q, state.q_dot, pair.link_index,
+        v_robot = robot_point_velocity(self._mounted_model(robot.state), robot.q,
+                                       robot.state.q_dot, pair.link_index,
                                        pair.robot_point)  # fmt: skip
         return ClosestPoints(
             **header, present=True, human_point=pair.human_point, robot_point=pair.robot_point,

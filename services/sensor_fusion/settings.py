@@ -35,6 +35,14 @@ class SensorFusionSettings(ServiceSettings):
         description="Within this distance of the robot a cluster counts for the closest pair "
         "even when the detector showed it is not a person (m).",
     )
+    max_unseen_background: float = Field(
+        0.3,
+        gt=0,
+        lt=1,
+        description="A depth frame that no longer shows more than this share of its "
+        "background (no reading, or beyond it) is a blind, covered or misreading camera: "
+        "nothing is published (the simulated cameras: at most about 0.1).",
+    )
     thermal_camera: str = Field("thermal", description="Camera id of the thermal camera.")
     frame_set_tolerance_s: float = Field(
         0.02, gt=0, description="Depth frames this close in time form one frame set (s)."

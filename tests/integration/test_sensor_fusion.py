@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from common import keys
-from common.messages import ClosestPoints, DepthFrame, HumanClusters, SimTruth
+from common.messages import ClosestPoints, DepthFrame, HumanClusters, RobotState, SimTruth
 from common.robot_model import sia5d
 from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
@@ -110,8 +110,10 @@ class _Cameras:
     def announce(self, camera: str) -> None:
         self._info[camera].put(camera_info(CELL, self.specs[camera], 1, time.time_ns()))
 
-    def send(self, cameras: tuple[str, ...], *, worker: bool = False) -> None:
-        stamp = time.time_ns()
+    def send(self, cameras: tuple[str, ...], *, worker: bool = False, stamp_ns: int | None = None,
+             depth: Callable[[np.ndarray], np.ndarray] | None = None) -> None:  # fmt: skip
+        """One frame per camera, stamped now (or `stamp_ns`), `depth` applied to each."""
+        stamp = time.time_ns() if stamp_ns is None else stamp_ns
         if worker:
             # From 10 s into its episode the worker stands at the table.
             self._occupied_frames += 1
@@ -119,9 +121,13 @@ class _Cameras:
         else:
             frames = self.world.step(stamp / 1e9, self.robot)
         for camera in cameras:
-            pub = self._pubs[camera]
+            pub = self._pubs.get(camera) or self._pubs.setdefault(
+                camera, self._runtime.publisher(keys.depth(CELL, camera), f"t_{camera}")
+            )
+            image = frames.depth_mm.get(camera, frames.depth_mm["kinect"])
+            image = image if depth is None else depth(image)
             pub.put(DepthFrame(cell=CELL, seq=pub.next_seq(), stamp_ns=stamp, source_stamp_ns=stamp,
-                               camera=camera, depth_mm=frames.depth_mm[camera]))  # fmt: skip
+                               camera=camera, depth_mm=image))  # fmt: skip
         self.last_stamp_ns = stamp
 
 
@@ -243,3 +249,107 @@ def test_a_background_fitted_on_the_live_cell_waits_for_it_to_be_empty(
         model = BackgroundModel.load(tmp_path / CELL / "realsense.npz", camera_id="realsense")
         worker_view = cameras.occupied.step(12.0, cameras.robot).depth_mm["realsense"]
         assert foreground_mask(worker_view, model).sum() > 500
+
+
+def _kinect_running(bench: _FusionBench) -> None:
+    bench.cameras.announce("kinect")
+    wait_for(lambda: bench.cameras.send(("kinect",)) or len(bench.closest) >= 3, 20,
+             "pairs from kinect")  # fmt: skip
+
+
+@pytest.mark.parametrize("how", ["covered (no reading)", "read in 0.1 mm"])
+def test_a_blind_camera_is_no_empty_cell(isolated_session, tmp_path, how):
+    def blind(depth: np.ndarray) -> np.ndarray:
+        if how.startswith("covered"):
+            return np.zeros_like(depth)
+        return np.minimum(depth.astype(np.uint32) * 10, 65535).astype(np.uint16)
+
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        counters = bench.fusion.counters
+        # An empty view of the cell would say "nobody"; a view without its background says
+        # the camera no longer sees: nothing is published (the FIS stops the robot).
+        blind_from = bench.cameras.last_stamp_ns
+        wait_for(lambda: bench.cameras.send(("kinect",), depth=blind) or counters.snapshot().get(
+            "frame_sets_camera_blind", 0) >= 5, 20, "blind frame sets counted")  # fmt: skip
+        blind_until = bench.cameras.last_stamp_ns
+        assert not [c for c in bench.closest if blind_from < c.source_stamp_ns <= blind_until]
+        # Seeing again, it vouches for the cell again.
+        wait_for(lambda: bench.cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns
+                 > blind_until, 10, "pairs again")  # fmt: skip
+
+
+def test_one_frame_stamped_ahead_does_not_silence_fusion(isolated_session, tmp_path, caplog):
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        bench.cameras.send(("kinect",), stamp_ns=time.time_ns() + 3600 * 10**9)
+        wait_for(lambda: bench.cameras.send(("kinect",)) or bench.fusion.counters.snapshot().get(
+            "frame_sets_after_clock_step", 0) >= 1, 10, "the clock step seen")  # fmt: skip
+        after = bench.cameras.last_stamp_ns
+        wait_for(lambda: bench.cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns
+                 > after, 10, "pairs after the clock step")  # fmt: skip
+        assert "a clock step" in caplog.text
+
+
+def test_a_stray_frame_without_camera_info_is_forgotten(isolated_session, tmp_path):
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        bench.cameras.send(("kinect_old",))  # one sample of a camera nobody announced
+        stray = bench.cameras.last_stamp_ns
+        counters = bench.fusion.counters
+        wait_for(lambda: bench.cameras.send(("kinect",)) or counters.snapshot().get(
+            "frame_sets_without_camera_info", 0) >= 1, 10, "the stray frame held")  # fmt: skip
+        # Held for STALE_CAMERA_S (its info might be on its way), then forgotten.
+        wait_for(lambda: bench.cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns
+                 > stray + 0.5e9, 10, "pairs again")  # fmt: skip
+
+
+@pytest.mark.parametrize("how", ["a truncated file", "a folder that cannot be made"])
+def test_a_background_that_cannot_be_read_or_saved_is_captured_and_used(
+    isolated_session, tmp_path, caplog, how
+):
+    if how == "a truncated file":
+        (tmp_path / CELL).mkdir()
+        (tmp_path / CELL / "kinect.npz").write_bytes(b"PK\x03\x04 cut short")
+    else:
+        (tmp_path / CELL).write_text("a file where the folder of the models goes")
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        assert bench.fusion.status().details["pipeline_cameras"] == "kinect"
+    expected = "capturing a new background" if how == "a truncated file" else "not saved"
+    assert expected in caplog.text
+
+
+def _robot_state(stamp_ns: int, q: np.ndarray, q_dot: np.ndarray) -> RobotState:
+    model = sia5d()
+    centres, radii, links = model.link_spheres(q)
+    return RobotState(
+        cell=CELL, seq=1, stamp_ns=stamp_ns, source_stamp_ns=stamp_ns, q=q, q_dot=q_dot,
+        tcp_pose=model.tcp_pose(q), link_spheres=np.column_stack([centres, radii]),
+        sphere_link=links.astype(np.int16), link_names=model.link_names, applied_k=1.0,
+        k_override=1.0, k_watchdog=1.0, mode="full", override_age_s=0.01,
+        override_source_stamp_ns=None, overrides_rejected=0, task_time_s=0.0, cycle=0,
+        clock="realtime", stop_time_s=0.3, watchdog_timeout_s=0.1,
+    )  # fmt: skip
+
+
+def test_the_closest_pair_is_to_the_robot_at_the_capture(isolated_session, tmp_path):
+    settings = SensorFusionSettings(cell=CELL, mode="peer", instance="sf",
+                                    background_dir=tmp_path, detector=False)  # fmt: skip
+    runtime = ServiceRuntime("sensor_fusion", settings, session=isolated_session)
+    try:
+        fusion = SensorFusion(runtime, settings)
+        q, q_dot = np.array([0.3, 0.5, 0.0, -0.8, 0.0, 0.4, 0.0]), np.full(7, 1.0)
+        state = _robot_state(10**9, q, q_dot)
+        # The state 40 ms before the frames: the spheres are where the robot was by then.
+        q_at, spheres = fusion._robot_at(state, 10**9 + 40_000_000)
+        np.testing.assert_allclose(q_at, q + 0.04 * q_dot)
+        centres, radii, _ = sia5d().link_spheres(q + 0.04 * q_dot)
+        np.testing.assert_allclose(spheres, np.column_stack([centres, radii]), atol=1e-9)
+        assert np.max(np.linalg.norm(spheres[:, :3] - state.link_spheres[:, :3], axis=1)) > 0.03
+        # At the capture: the state as it is.
+        q_now, spheres_now = fusion._robot_at(state, 10**9)
+        assert q_now is state.q or np.array_equal(q_now, q)
+        np.testing.assert_array_equal(spheres_now, state.link_spheres)
+    finally:
+        runtime.close()

@@ -5,6 +5,7 @@ import pytest
 
 from common.robot_model import sia5d
 from services.robot_bridge.trajectory import default_sia5d_task
+from services.sensor_fusion.fusion import sees_point
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX
@@ -231,3 +232,39 @@ def test_thin_points_keeps_the_first_point_of_every_voxel():
     assert thin_points(np.zeros((0, 3), np.float32), 0.04).shape == (0,)
     with pytest.raises(ValueError, match="too far"):
         thin_points(np.array([[1e6, 0.0, 0.0]], np.float32), 0.04)
+
+
+def test_the_closest_temperature_is_of_the_point_itself(setup):
+    """Where the depth camera beside the thermal camera sees something nearer than the
+    closest point (the arm, the worker's other hand), the thermal reading there is of that:
+    the closest temperature is unknown then (the FIS takes skin), and a reading otherwise."""
+    cameras, thermal, _, _, _ = setup
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal,
+                                  thermal_viewpoint="kinect")  # fmt: skip
+    model, task = sia5d(), default_sia5d_task()
+    cell = Workcell(ProceduralEpisodes(5), seed=15, decoys=False)
+    seen, hidden = [], 0
+    for t in np.arange(2.0, 2 * EPISODE_S, 0.2):
+        q = task.evaluate(float(t))[0]
+        centres, radii, links = model.link_spheres(q)
+        frames = cell.step(float(t), robot_at(model, task, float(t)))
+        result = pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links,
+                                  float(t), frames.temperature_c["thermal"])  # fmt: skip
+        if result.closest is None:
+            continue
+        visible = sees_point(result.closest.human_point, frames.depth_mm["kinect"],
+                             cameras["kinect"])  # fmt: skip
+        if visible and result.closest_temperature_c is not None:
+            seen.append(result.closest_temperature_c)
+        else:
+            assert result.closest_temperature_c is None
+            hidden += not visible
+    assert len(seen) > 20 and hidden > 5, (len(seen), hidden)
+    assert max(seen) > 32.0  # skin among them (a held tool reads cold)
+    without = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
+    frames = cell.step(10.0, robot_at(model, task, 10.0))
+    q = task.evaluate(10.0)[0]
+    centres, radii, links = model.link_spheres(q)
+    result = without.process(frames.depth_mm, np.column_stack([centres, radii]), links, 10.0,
+                             frames.temperature_c["thermal"])  # fmt: skip
+    assert result.closest is not None and result.closest_temperature_c is None  # unverifiable

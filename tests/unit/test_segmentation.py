@@ -21,6 +21,7 @@ from services.sensor_fusion.segmentation import (
     BackgroundModel,
     foreground_mask,
     pixels_to_cell_points,
+    unseen_background_fraction,
     voxel_downsample,
 )
 from services.workcell_sim.cameras import default_camera_rig
@@ -166,6 +167,25 @@ def test_real_kinect_noise_and_holes_give_no_foreground():
         assert mask.mean() < 0.02
 
 
+@pytest.mark.parametrize("camera", DEPTH_CAMERAS)
+def test_unseen_background_tells_a_blind_camera_from_a_busy_cell(camera, backgrounds, robot):
+    background = backgrounds[camera]
+    busy = Workcell(ProceduralEpisodes(1), seed=7)
+    shares = [unseen_background_fraction(busy.step(10.0 + i / 30, robot).depth_mm[camera],
+                                         background) for i in range(10)]  # fmt: skip
+    # The worker hides part of the background (nearer): that is seen, not unseen.
+    assert max(shares) < 0.15, shares
+    depth = busy.step(11.0, robot).depth_mm[camera]
+    assert unseen_background_fraction(np.zeros_like(depth), background) == 1.0
+    tenfold = np.minimum(depth.astype(np.uint32) * 10, 65535).astype(np.uint16)
+    assert unseen_background_fraction(tenfold, background) > 0.95
+    half = depth.copy()
+    half[:, : depth.shape[1] // 2] = 0  # half the image without a reading
+    assert 0.4 < unseen_background_fraction(half, background) < 0.6
+    with pytest.raises(ValueError, match="background"):
+        unseen_background_fraction(depth[:, :-1], background)
+
+
 # ---------------------------------------------------------------------------------------------
 # Persistence
 # ---------------------------------------------------------------------------------------------
@@ -180,6 +200,7 @@ def test_save_load_round_trip(tmp_path, backgrounds):
     for name in ("median_mm", "noise_mm", "valid_fraction", "reference_mm"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(background, name))
     assert loaded.max_range_mm == background.max_range_mm
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # written aside, renamed in
     depth = Workcell(ProceduralEpisodes(1), seed=5).step(10.0, robot_at_home()).depth_mm["kinect"]
     np.testing.assert_array_equal(
         foreground_mask(depth, loaded, EPS_BS_M), foreground_mask(depth, background, EPS_BS_M)
@@ -211,6 +232,31 @@ def test_load_rejects_other_camera_shape_version_and_foreign_files(tmp_path, bac
 # ---------------------------------------------------------------------------------------------
 # Geometry
 # ---------------------------------------------------------------------------------------------
+
+
+def _camera_info(pose: np.ndarray) -> CameraInfo:
+    return CameraInfo(
+        cell="test", seq=1, stamp_ns=1, source_stamp_ns=1, camera="kinect", kind="depth",
+        model="Kinect v2-like", width=512, height=424, fx=365.0, fy=366.0, cx=255.5, cy=211.5,
+        pose_cell_from_camera=pose, min_range_m=0.5, max_range_m=4.5, rate_hz=30.0,
+    )  # fmt: skip
+
+
+def test_camera_info_refuses_a_pose_that_is_no_rigid_motion():
+    pose = np.eye(4)
+    pose[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    pose[:3, 3] = (1.0, -2.0, 2.5)
+    _camera_info(pose)
+    for what, change in (
+        ("rotation", lambda p: p[:3, :3].__imul__(3.0)),  # a scaled rotation
+        ("rotation", lambda p: p[:3, 0].__imul__(-1.0)),  # a mirror
+        ("millimetres", lambda p: p[:3, 3].__imul__(1000.0)),  # the translation in mm
+        ("last row", lambda p: p[3].__setitem__(0, 0.5)),
+    ):
+        bad = pose.copy()
+        change(bad)
+        with pytest.raises(ValueError, match=what):
+            _camera_info(bad)
 
 
 def test_intrinsics_from_camera_info():

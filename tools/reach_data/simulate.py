@@ -76,7 +76,8 @@ class SimulatedRecorder:
         self._thermal = pinhole(next(s for s in empty.rig if s.kind == "thermal"))
 
     def record(self, episode: Episode, progress: Progress | None = None) -> Recording:
-        pipeline = PerceptionPipeline(PerceptionConfig(), self._cameras, self._thermal)
+        pipeline = PerceptionPipeline(PerceptionConfig(), self._cameras, self._thermal,
+                                      thermal_viewpoint="kinect")  # fmt: skip
         cell = Workcell(episode.motion, seed=self.seed, decoys=False)
         builder = RecordingBuilder(episode.regions, episode.meta)
         for mark in episode.marks:

@@ -152,7 +152,8 @@ class ClosedLoop:
         thermal = pinhole(next(s for s in empty.rig if s.kind == "thermal"))
         verdicts = VerdictBook()
         cameras = depth_cameras(empty.rig, frames)
-        self.pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, verdicts)
+        self.pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, verdicts,
+                                           thermal_viewpoint="kinect")  # fmt: skip
         kinect = pinhole(next(s for s in empty.rig if s.camera_id == "kinect"))
         self.person_check = PersonCheck(DEFAULT_WEIGHTS, kinect, thermal, verdicts)
         self.next_check_s = 0.0
