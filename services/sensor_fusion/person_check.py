@@ -84,7 +84,7 @@ class PersonCheck:
             shares = shares_in_person_boxes(points, boxes, self._thermal_camera,
                                             self._score_threshold)  # fmt: skip
             if shares is not None:
-                self._verdicts.record(cluster_id, shares[0], job.time_s, len(points), shares[1])
+                self._verdicts.record(cluster_id, shares[0], job.time_s, points, shares[1])
         return boxes
 
 

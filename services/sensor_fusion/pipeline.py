@@ -203,7 +203,7 @@ class PerceptionPipeline:
         clusters = []
         for k, cluster_id in enumerate(ids):
             members = points[labels == k]
-            label, confidence = self.verdicts.label(int(cluster_id), time_s, len(members))
+            label, confidence = self.verdicts.label(int(cluster_id), time_s, members)
             clusters.append(HumanCluster(int(cluster_id), members,
                                          np.full(len(members), np.nan, np.float32), label,
                                          confidence))  # fmt: skip

@@ -85,12 +85,58 @@ def shares_in_person_boxes(
     return float(confident.mean()), float(anywhere.mean())
 
 
+FOOTPRINT_VOXEL_M = 0.05
+_KEY_BITS = 21  # three signed voxel indices packed into one int64
+_NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _voxel_keys(points: NDArray[np.floating]) -> NDArray[np.int64]:
+    """The distinct `FOOTPRINT_VOXEL_M` voxels the points occupy, packed."""
+    cells = np.floor(np.asarray(points, dtype=np.float64) / FOOTPRINT_VOXEL_M).astype(np.int64)
+    return np.unique(_pack(cells))
+
+
+def _pack(cells: NDArray[np.int64]) -> NDArray[np.int64]:
+    half = 1 << (_KEY_BITS - 1)
+    shifted = cells + half
+    return (shifted[..., 0] << (2 * _KEY_BITS)) | (shifted[..., 1] << _KEY_BITS) | shifted[..., 2]
+
+
+def _unpack(keys: NDArray[np.int64]) -> NDArray[np.int64]:
+    mask, half = (1 << _KEY_BITS) - 1, 1 << (_KEY_BITS - 1)
+    return np.stack([keys >> (2 * _KEY_BITS), (keys >> _KEY_BITS) & mask, keys & mask], -1) - half
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """Where a cluster was when it was checked: its voxels and their neighbours (so that the
+    noise at its edges is not new), and its size."""
+
+    points: int
+    near: NDArray[np.int64] | None  # sorted packed voxel keys; None: only the size is known
+
+    @classmethod
+    def of(cls, points: NDArray[np.floating] | int) -> Footprint:
+        if isinstance(points, int | np.integer):
+            return cls(int(points), None)
+        cells = _unpack(_voxel_keys(points))
+        near = np.unique(_pack(cells[:, None, :] + _NEIGHBOURS[None, :, :]).ravel())
+        return cls(len(points), near)
+
+    def new_voxels(self, points: NDArray[np.floating] | int) -> int:
+        """Voxels of `points` more than one voxel from this footprint (0 without voxels)."""
+        if self.near is None or isinstance(points, int | np.integer) or not len(points):
+            return 0
+        keys = _voxel_keys(points)
+        return int(np.count_nonzero(~np.isin(keys, self.near, assume_unique=True)))
+
+
 @dataclass
 class _Verdict:
     label: Label
     confidence: float
     time_s: float
-    points: int  # the cluster's size when checked
+    footprint: Footprint  # the cluster when checked
     misses: int  # consecutive checks that found it outside every person box
 
 
@@ -105,8 +151,11 @@ class VerdictBook:
     a box the detector drew but doubted (scored below its confidence) is no miss, and ends a
     "not_person" verdict: the detector's doubt is not evidence that nobody is there
     (closed-loop seed 140: a worker it scored 0.2-0.47 for seconds running was turned down);
-    and a cluster that has grown since its check (something joined it: a worker stepping up
-    to the mannequin) is unverified again, whatever its old verdict.
+    and a cluster that has grown since its check, or reaches where it was not (something
+    joined it: a worker stepping up to the mannequin, or in front of it, hiding it), is
+    unverified again, whatever its old verdict, and its next check starts afresh. A check
+    whose confident boxes cover part of a cluster (`part_threshold`, under the 70 %) is no
+    miss either: a worker merged with a decoy into one cluster is part of it.
     """
 
     def __init__(
@@ -115,15 +164,19 @@ class VerdictBook:
         max_age_s: float = 2.0,
         confirmations: int = 3,
         growth: float = 1.3,
+        part_threshold: float = 0.3,
+        new_voxels: int = 3,
     ) -> None:
-        if not 0.0 < threshold <= 1.0:
-            raise ValueError(f"threshold must lie in (0, 1], got {threshold}")
-        if confirmations < 1 or growth < 1.0:
-            raise ValueError("confirmations must be >= 1 and growth >= 1")
+        if not 0.0 < threshold <= 1.0 or not 0.0 < part_threshold <= threshold:
+            raise ValueError("need 0 < part_threshold <= threshold <= 1")
+        if confirmations < 1 or growth < 1.0 or new_voxels < 0:
+            raise ValueError("confirmations must be >= 1, growth >= 1, new_voxels >= 0")
         self._threshold = threshold
+        self._part_threshold = part_threshold
         self._max_age_s = max_age_s
         self.confirmations = confirmations
         self._growth = growth
+        self._new_voxels = new_voxels
         self._verdicts: dict[int, _Verdict] = {}
         # The detector thread records while the frame loop reads and forgets.
         self._lock = threading.Lock()
@@ -133,29 +186,39 @@ class VerdictBook:
         cluster_id: int,
         fraction: float | None,
         time_s: float,
-        points: int = 0,
+        points: NDArray[np.floating] | int = 0,
         fraction_doubted: float | None = None,
     ) -> None:
-        """A detector result for a cluster of `points` points: `fraction` of them in boxes
-        the detector is confident of, `fraction_doubted` in any box it drew, however low
-        its score (None: only the confident ones were drawn). One the camera did not see
-        gets none."""
+        """A detector result for a cluster (its points, or only their count): `fraction` of
+        them in boxes the detector is confident of, `fraction_doubted` in any box it drew,
+        however low its score (None: only the confident ones were drawn). One the camera
+        did not see gets none."""
         if fraction is None:
             return
         doubted = fraction if fraction_doubted is None else max(fraction, fraction_doubted)
+        part = fraction >= self._part_threshold or doubted >= self._threshold
         with self._lock:
             previous = self._verdicts.get(cluster_id)
-            label, misses = self._next(previous, fraction >= self._threshold,
-                                       doubted >= self._threshold)  # fmt: skip
-            self._verdicts[cluster_id] = _Verdict(label, fraction, time_s, points, misses)
+            if previous is not None and self._changed(previous, points):
+                previous = None  # another thing than the one checked before
+            label, misses = self._next(previous, fraction >= self._threshold, part)
+            self._verdicts[cluster_id] = _Verdict(label, fraction, time_s,
+                                                  Footprint.of(points), misses)  # fmt: skip
 
-    def _next(self, previous: _Verdict | None, confident: bool, doubted: bool) -> tuple[Label, int]:
+    def _changed(self, verdict: _Verdict, points: NDArray[np.floating] | int) -> bool:
+        """Whether the cluster has grown or reached where it was not since its check."""
+        count = points if isinstance(points, int | np.integer) else len(points)
+        if count > self._growth * verdict.footprint.points + 20:
+            return True
+        return verdict.footprint.new_voxels(points) > self._new_voxels
+
+    def _next(self, previous: _Verdict | None, confident: bool, part: bool) -> tuple[Label, int]:
         """(label, consecutive misses) after a check that found the cluster in a confident
-        box, in a doubted one only, or in neither (a miss)."""
+        box, partly in one or wholly in a doubted one, or in neither (a miss)."""
         was_person = previous is not None and previous.label == "person"
         if confident:
             return "person", 0
-        if doubted:
+        if part:
             return ("person" if was_person else "unverified"), 0
         misses = (previous.misses if previous is not None else 0) + 1
         if was_person:  # misses never make a worker a decoy
@@ -165,17 +228,21 @@ class VerdictBook:
         # Not yet confirmed: it stays what it was.
         return (previous.label if previous is not None else "unverified"), misses
 
-    def label(self, cluster_id: int, now_s: float, points: int = 0) -> tuple[Label, float]:
-        """(label, share in person boxes); without a recent verdict, 'unverified' (a person)."""
+    def label(
+        self, cluster_id: int, now_s: float, points: NDArray[np.floating] | int = 0
+    ) -> tuple[Label, float]:
+        """(label, share in person boxes) of a cluster (its points, or only their count);
+        without a recent verdict on it as it is now, 'unverified' (a person)."""
         with self._lock:
             verdict = self._verdicts.get(cluster_id)
         if verdict is None or now_s - verdict.time_s > self._max_age_s:
             return "unverified", 0.0
-        if points > self._growth * verdict.points + 20:
+        # Only a decoy's verdict needs the cluster unchanged: change makes no person a decoy.
+        if verdict.label == "not_person" and self._changed(verdict, points):
             return "unverified", 0.0
         return verdict.label, verdict.confidence
 
-    def is_person(self, cluster_id: int, now_s: float, points: int = 0) -> bool:
+    def is_person(self, cluster_id: int, now_s: float, points: NDArray | int = 0) -> bool:
         return self.label(cluster_id, now_s, points)[0] != "not_person"
 
     def forget(self, live_ids: set[int]) -> None:

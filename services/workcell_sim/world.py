@@ -198,13 +198,33 @@ class Workcell:
         reach = self._motion.truth_at(t_s)
         distance, human_point, robot_point = None, nan3, nan3
         if robot is not None and worker is not None:
-            spheres = Spheres(robot.link_spheres[:, :3], robot.link_spheres[:, 3])
-            pair = capsules_to_spheres_min_distance(worker, spheres)
+            pair = self._closest_to_robot(t_s, pose, worker, robot)
             distance, human_point, robot_point = (float(pair.distance), pair.point_a, pair.point_b)
         return Truth(
             True, np.asarray(pose), reach.region, reach.hand, reach.start_s, reach.end_s,
             distance, human_point, robot_point,
         )  # fmt: skip
+
+    def _closest_to_robot(self, t_s: float, pose: BodyPose, worker: Capsules, robot: RobotGeometry):
+        """The closest pair between the person (their body and the tool in their hand) and
+        the robot as rendered (link spheres and motors)."""
+        spheres = robot_body(robot).spheres
+        pair = capsules_to_spheres_min_distance(worker, spheres)
+        tool, held = self.tool_at(t_s, pose)
+        if held:
+            tool_pair = capsules_to_spheres_min_distance(tool, spheres)
+            if tool_pair.distance < pair.distance:
+                return tool_pair
+        return pair
+
+    def true_distance(self, t_s: float, robot: RobotGeometry) -> float | None:
+        """The true human-robot distance at t without rendering (None with nobody in the
+        cell): what `step`'s truth gives, for instants between frames."""
+        pose = self._motion.pose_at(t_s) if self._motion is not None else None
+        if pose is None:
+            return None
+        worker, _ = worker_body(pose, self._motion.dims, self.layout.floor_z)
+        return float(self._closest_to_robot(t_s, pose, worker, robot).distance)
 
 
 KEYPOINT_NAMES = KEYPOINTS

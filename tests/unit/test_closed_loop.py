@@ -1,6 +1,7 @@
 """The closed-loop scenario runner: deterministic for a seed, and its robot-side logic."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -45,8 +46,10 @@ def test_the_robot_runs_its_task_when_nobody_is_in_the_cell():
 
 def test_cycles_without_person_match_the_task_period():
     config = ScenarioConfig(duration_s=15.4)
-    # 7.7 s per cycle at k = 1, less the 0.5 s rise from standstill (half of it lost).
-    assert cycles_without_person(config) == pytest.approx((15.4 - 0.25) / 7.7, abs=0.01)
+    # 7.7 s per cycle at k = 1, less the loop's latency before the first override and the
+    # 0.5 s rise from standstill (half of it lost).
+    expected = (15.4 - 0.25 - config.latency_s) / 7.7
+    assert cycles_without_person(config) == pytest.approx(expected, abs=0.002)
     assert np.isfinite(cycles_without_person())
 
 
@@ -86,6 +89,28 @@ def test_the_ideal_bound_runs_a_scenario_without_perception():
     assert np.allclose(separation[np.isfinite(separation)], SeparationParameters().static_margin)
 
 
+def test_the_truth_is_taken_at_every_control_period_and_against_the_truth_s():
+    result = run_scenario(3, "ideal", ScenarioConfig(duration_s=6.0))
+    # The ideal bound decides on the true distance: its margin is the true one.
+    assert result.min_true_margin_m == pytest.approx(result.min_margin_m)
+    assert result.max_distance_overestimate_m == pytest.approx(0.0)
+    # Between frames the robot moves on (braking to a stop, too): the least true distance
+    # while it moved is at most what the frames saw.
+    series = result.series
+    framed = [d for d, k in zip(series.true_distance, series.k_applied, strict=True)
+              if k > 0 and not math.isnan(d)]  # fmt: skip
+    assert result.min_true_distance_moving_m <= min(framed)
+    assert result.near_stop_time_s >= result.stop_time_s
+
+
+def test_perception_against_the_truth():
+    result = run_scenario(3, "fis", ScenarioConfig(duration_s=6.0))
+    # Perception's distance overestimates the truth at times, by less than Z_S.
+    assert 0.0 < result.max_distance_overestimate_m < SeparationParameters().z_s
+    assert math.isfinite(result.min_true_margin_m)
+    assert result.min_true_margin_m >= result.min_margin_m - result.max_distance_overestimate_m
+
+
 def test_the_floor_analysis_holds_s_at_its_floor_on_perception():
     result = run_scenario(3, "floor", ScenarioConfig(duration_s=4.0))
     assert result.mode == "floor" and result.contacts == 0
@@ -105,6 +130,7 @@ def _result(mode, stop_s, cycles, fail_safe_s=0.0):
         min_frame_margin_m=0.1, separation_violations=0, min_true_distance_moving_m=0.3,
         contacts=0, stop_time_s=stop_s, reduced_time_s=1.0, cycles=cycles,
         worker_present_s=15.0, series=Series(), stop_fail_safe_s=fail_safe_s,
+        min_true_margin_m=0.05, max_distance_overestimate_m=0.02, near_stop_time_s=stop_s + 1.0,
     )  # fmt: skip
 
 
@@ -117,6 +143,9 @@ def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path)
     # On d <= S alone: 5 s against 8 s.
     assert summary["fis_vs_constant"]["stop_time_reduction_on_separation"] == pytest.approx(0.375)
     assert not summary["fis_vs_constant"]["stop_time_goal_met"]
+    # Counting a crawl as stopped: 7 s against 13 s.
+    assert summary["fis_vs_constant"]["near_stop_time_reduction"] == pytest.approx(6 / 13)
+    assert summary["modes"]["fis"]["min_true_margin_m"] == 0.05
     assert summary["ideal_vs_constant"]["stop_time_reduction"] == pytest.approx(0.75)
     assert summary["ideal_vs_constant"]["stop_time_goal_met"]
     free = summary["cycles_without_person"]

@@ -3,15 +3,17 @@
 import numpy as np
 import pytest
 
+from common.geometry import capsules_to_spheres_min_distance
 from common.robot_model import sia5d
 from services.robot_bridge.trajectory import default_sia5d_task
+from services.safety_fis.separation import SeparationParameters
 from services.sensor_fusion.fusion import sees_point
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
 from services.workcell_sim.scene import default_layout
-from services.workcell_sim.world import RobotGeometry, Workcell, worker_body
+from services.workcell_sim.world import RobotGeometry, Workcell, robot_body, worker_body
 from tools.simcell import depth_cameras, pinhole, robot_at
 
 
@@ -151,24 +153,34 @@ def test_the_worker_is_found_whenever_visible(setup):
     cameras, thermal, _, _, _ = setup
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
     model, task = sia5d(), default_sia5d_task()
-    cell = Workcell(ProceduralEpisodes(5), seed=15, decoys=False)
+    episodes = ProceduralEpisodes(5)
+    cell = Workcell(episodes, seed=15, decoys=False)
     specs = [s for s in cell.rig if s.kind == "depth"]
-    errors = []
+    errors, unseen = [], []
     for t in np.arange(0.0, 3 * EPISODE_S, 0.4):
         q = task.evaluate(float(t))[0]
         centres, radii, links = model.link_spheres(q)
-        frames = cell.step(float(t), robot_at(model, task, float(t)))
+        geometry = robot_at(model, task, float(t))
+        frames = cell.step(float(t), geometry)
         result = pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links,
                                   float(t), frames.temperature_c["thermal"])  # fmt: skip
         truth = frames.truth
         if not truth.worker_present or not any(_in_view(s, truth.keypoints) for s in specs):
             continue
         assert result.closest is not None, f"worker in view but not found at t = {t:.1f} s"
-        errors.append(abs(result.closest.distance_m - truth.min_distance_m))
+        body, _ = worker_body(episodes.pose_at(float(t)), episodes.dims, cell.layout.floor_z)
+        to_body = capsules_to_spheres_min_distance(body, robot_body(geometry).spheres).distance
+        errors.append(abs(result.closest.distance_m - float(to_body)))
+        unseen.append(result.closest.distance_m - truth.min_distance_m)
     assert len(errors) > 100
     # Voxels, the robot padding (hand points near the robot are cut) and occlusion: the
     # sensor-side uncertainty the safety FIS covers with Z_S.
     assert np.percentile(errors, 99) < 0.06 and max(errors) < 0.15
+    # The screwdriver's shaft (16 mm thick) is finer than the cameras resolve at times: the
+    # truth, which holds it, is then up to its length nearer than perception's distance.
+    # That is what the intrusion distance C (ISO 13855, 0.208 m for a 40 mm detection
+    # capability) in S is for.
+    assert 0.05 < max(unseen) < SeparationParameters().c
 
 
 def _in_view(spec, keypoints) -> bool:

@@ -504,3 +504,30 @@ def test_region_of_point() -> None:
     assert region_of_point((*layout.worker_station_xy, 0.5)) == -1
     points = [(0.70, 0.30, 0.1), (0.0, 0.0, 0.0)]
     np.testing.assert_array_equal(layout.regions_of_points(points), [5, -1])
+
+
+def test_the_truth_is_to_the_person_with_their_tool_and_the_robot_as_rendered() -> None:
+    from common.geometry import capsules_to_spheres_min_distance
+    from common.robot_model import sia5d
+    from services.workcell_sim.motion import ProceduralEpisodes
+    from services.workcell_sim.world import Workcell, robot_body, worker_body
+    from tools.simcell import robot_geometry
+
+    robot = robot_geometry(sia5d(), np.zeros(7))
+    episodes = ProceduralEpisodes(4)
+    cell = Workcell(episodes, seed=4)
+    spheres = robot_body(robot).spheres  # link spheres and motors
+    held = 0
+    for t in np.arange(6.0, 30.0, 0.5):
+        truth = cell.step(float(t), robot).truth
+        pose = episodes.pose_at(float(t))
+        body, _ = worker_body(pose, episodes.dims, cell.layout.floor_z)
+        expected = float(capsules_to_spheres_min_distance(body, spheres).distance)
+        tool, in_hand = cell.tool_at(float(t), pose)
+        if in_hand:
+            held += 1
+            to_tool = capsules_to_spheres_min_distance(tool, spheres).distance
+            expected = min(expected, float(to_tool))
+        assert truth.min_distance_m == pytest.approx(expected)
+        assert cell.true_distance(float(t), robot) == pytest.approx(expected)
+    assert held > 5

@@ -135,3 +135,49 @@ def test_a_box_ends_behind_the_person():
     assert _in_any_box(coat_rack, [box]) == 0.0
     (unbounded,) = with_depth_extent([PersonBox(0, 0, 100, 4)], depth)
     assert unbounded.far_m == np.inf, "no depth: the box is not cut short"
+
+
+def _block(x0: float, n: int = 400, seed: int = 0) -> np.ndarray:
+    """A cluster's points: a 0.2 x 0.2 x 0.4 m block from x0."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform((x0, 0.0, 1.0), (x0 + 0.2, 0.2, 1.4), (n, 3))
+
+
+def _decoy(book: VerdictBook, points: np.ndarray) -> None:
+    for t in (0.0, 0.5, 1.0):
+        book.record(3, 0.0, time_s=t, points=points, fraction_doubted=0.0)
+    assert book.label(3, 1.1, points)[0] == "not_person"
+
+
+def test_a_decoy_verdict_holds_only_for_the_decoy_as_it_was_checked():
+    book = VerdictBook(threshold=0.7, confirmations=3)
+    mannequin = _block(1.0)
+    _decoy(book, mannequin)
+    # Its points move with the sensor's noise, a centimetre: still the decoy.
+    jittered = mannequin + np.random.default_rng(1).normal(0.0, 0.01, mannequin.shape)
+    assert book.label(3, 1.2, jittered)[0] == "not_person"
+    # A worker in front of it, hiding most of it: as many points, but where it was not.
+    hidden = np.vstack([mannequin[:100], _block(0.75, 300, seed=2)])
+    assert len(hidden) == len(mannequin)
+    assert book.label(3, 1.2, hidden) == ("unverified", 0.0)
+    # The next check starts afresh: one miss does not make the worker a decoy again.
+    book.record(3, 0.0, time_s=1.5, points=hidden, fraction_doubted=0.0)
+    assert book.label(3, 1.6, hidden)[0] == "unverified"
+
+
+def test_a_worker_merged_with_a_decoy_is_part_of_the_cluster():
+    book = VerdictBook(threshold=0.7, confirmations=3)
+    mannequin = _block(1.0)
+    _decoy(book, mannequin)
+    merged = np.vstack([mannequin, _block(1.2, 460, seed=3)])
+    assert book.label(3, 1.2, merged)[0] == "unverified"  # grown: unverified
+    # The detector boxes the worker with confidence, 53 % of the merged cluster: no miss.
+    for t in (1.5, 2.0, 2.5, 3.0):
+        book.record(3, 0.53, time_s=t, points=merged, fraction_doubted=0.53)
+    assert book.label(3, 3.1, merged)[0] == "unverified"
+    # Under `part_threshold`, checks are misses as before.
+    for t in (3.5, 4.0, 4.5):
+        book.record(3, 0.2, time_s=t, points=merged, fraction_doubted=0.2)
+    assert book.label(3, 4.6, merged)[0] == "not_person"
+    with pytest.raises(ValueError, match="part_threshold"):
+        VerdictBook(threshold=0.7, part_threshold=0.8)

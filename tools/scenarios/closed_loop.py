@@ -78,6 +78,9 @@ class ScenarioConfig:
     detector_interval_s: float = 0.5
 
 
+NEAR_STOP_K = 0.01  # applied k below this: stopped or crawling
+
+
 @dataclass
 class Series:
     """Per frame: time, measured d, S, nu*S, k decided, k applied, alpha, true distance..."""
@@ -104,7 +107,9 @@ class ScenarioResult:
     max_override_age_s: float  # capture to now of that override, at its oldest
     min_frame_margin_m: float  # min of the newest frame's d - S while moving (within latency)
     separation_violations: int
-    min_true_distance_moving_m: float  # simulator ground truth, while the robot moved
+    # Simulator ground truth (the body and the tool in hand against the robot as rendered),
+    # at every control period in which the robot moved (braking included).
+    min_true_distance_moving_m: float
     contacts: int
     stop_time_s: float  # robot standing still while its task runs
     reduced_time_s: float
@@ -114,6 +119,15 @@ class ScenarioResult:
     # Of the stop time, that on a fail-safe override (a person lost from view, an input
     # stale or invalid) rather than on d <= S. NaN: journaled before it was measured.
     stop_fail_safe_s: float = math.nan
+    # The separation against the truth rather than perception's distance: the true distance
+    # at the capture of the override in force minus its S (S at its floor B + C + Z_S + Z_R
+    # when perception saw nobody), least over the control periods of commanded motion.
+    min_true_margin_m: float = math.nan
+    # How far perception's distance exceeded the true one at its worst (Z_S covers it).
+    max_distance_overestimate_m: float = math.nan
+    # Stopped or crawling (applied k below NEAR_STOP_K): k(d) is flat at S, so a robot held
+    # just outside S creeps at k of 1e-4 and would count as moving.
+    near_stop_time_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -124,6 +138,7 @@ class _Pending:
     k: float
     margin_m: float  # d - S of the decision (inf without a person)
     fail_safe: bool
+    true_margin_m: float  # the true distance at the capture minus that S (inf: nobody there)
 
 
 class ClosedLoop:
@@ -162,6 +177,8 @@ class ClosedLoop:
         self.seq = 0
         self.margins: list[float] = []  # d - S behind the override in force, while moving
         self.ages: list[float] = []
+        self.true_margins: list[float] = []  # the same against the true distance
+        self.true_moving: list[float] = []  # true distances, each control period it moved
 
     def check_persons(self, t: float, frames, perception) -> None:
         """The detector, at its service's rate; it only leaves verdicts for later frames."""
@@ -205,7 +222,13 @@ class ClosedLoop:
             self.controller.step(dt)
             if k_override > 0.0 and self.in_force is not None:  # commanded motion, not braking
                 self.margins.append(self.in_force.margin_m)
+                self.true_margins.append(self.in_force.true_margin_m)
                 self.ages.append(t - self.in_force.capture_s)
+            if applied > 0.0:  # moving, braking included: where it is now against the truth
+                q = self.controller.read_joint_state()[0]
+                truth = self.cell.true_distance(t, robot_geometry(self.model, q))
+                if truth is not None:
+                    self.true_moving.append(truth)
 
 
 def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) -> ScenarioResult:
@@ -213,9 +236,9 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
     loop = ClosedLoop(seed, mode, config)
     series = Series()
     frame_dt = 1.0 / config.frame_rate_hz
-    frame_margins, true_moving = [], []
-    stop_s = fail_safe_s = reduced_s = present_s = 0.0
-    contacts = 0
+    frame_margins, overestimates = [], []
+    stop_s = fail_safe_s = reduced_s = present_s = near_stop_s = 0.0
+    floor_s = protective_separation(0.0, 0.0, 0.0, loop.monitor.config.separation).s
     for i in range(round(config.duration_s / frame_dt)):
         t = i * frame_dt
         q, q_dot = loop.controller.read_joint_state()
@@ -235,15 +258,17 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
                                            RobotStatus(t, config.stop_time_s), t)  # fmt: skip
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
+        s_true = decision.terms.s if decision.terms else floor_s
+        true_margin = truth - s_true if truth is not None else math.inf
+        if truth is not None and decision.distance_m is not None:
+            overestimates.append(decision.distance_m - truth)
         loop.pending.append(_Pending(t + config.latency_s, t, loop.seq, decision.k, margin,
-                                     decision.mode == "fail_safe"))  # fmt: skip
+                                     decision.mode == "fail_safe", true_margin))  # fmt: skip
         applied = loop.governor.applied
         moving = applied > 0.0 and float(np.linalg.norm(q_dot)) > 1e-6
         if moving:
             frame_margins.append(margin)
-        if moving and truth is not None:
-            true_moving.append(truth)
-            contacts += truth <= 0.0
+        near_stop_s += frame_dt if applied < NEAR_STOP_K else 0.0
         if applied == 0.0:
             stop_s += frame_dt
             fail_safe_s += frame_dt if loop.in_force and loop.in_force.fail_safe else 0.0
@@ -267,10 +292,13 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         max_override_age_s=float(ages.max()) if len(ages) else 0.0,
         min_frame_margin_m=min(frame_margins, default=math.inf),
         separation_violations=violations,
-        min_true_distance_moving_m=min(true_moving, default=math.inf), contacts=int(contacts),
+        min_true_distance_moving_m=min(loop.true_moving, default=math.inf),
+        contacts=sum(d <= 0.0 for d in loop.true_moving),
         stop_time_s=stop_s, reduced_time_s=reduced_s,
         cycles=loop.controller.tau / task.period, worker_present_s=present_s, series=series,
-        stop_fail_safe_s=fail_safe_s,
+        stop_fail_safe_s=fail_safe_s, min_true_margin_m=min(loop.true_margins, default=math.inf),
+        max_distance_overestimate_m=max(overestimates, default=-math.inf),
+        near_stop_time_s=near_stop_s,
     )  # fmt: skip
 
 
@@ -318,7 +346,9 @@ def cycles_without_person(config: ScenarioConfig | None = None) -> float:
     controller = SimulatedController(model, default_sia5d_task(model))
     governor = SpeedGovernor(config.stop_time_s, config.rise_rate_per_s)
     dt = 1.0 / config.control_rate_hz
-    for _ in range(round(config.duration_s / dt)):
-        controller.write_speed_override(governor.step(1.0, 1.0, dt))
+    for i in range(round(config.duration_s / dt)):
+        # As in the loop, the robot holds still until the first override reaches it.
+        k = 1.0 if (i + 1) * dt >= config.latency_s else 0.0
+        controller.write_speed_override(governor.step(k, k, dt))
         controller.step(dt)
     return controller.tau / controller.task.period

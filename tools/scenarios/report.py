@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import platform
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import ExitStack
@@ -71,12 +72,17 @@ SCENARIO_CODE = (
 )
 
 
+COMPUTING_LIBRARIES = ("numpy", "scipy", "torch", "numba", "llvmlite",
+                       "opencv-python-headless", "filterpy")  # fmt: skip
+
+
 def code_digest(root: Path = REPOSITORY) -> str:
     """Digest of what a scenario runs: every file of `SCENARIO_CODE` (code, robot spheres,
     detector weights) and the versions of the libraries that compute: a journal's results
     are reused only by the same code."""
     digest = hashlib.sha256()
-    for package in ("numpy", "scipy", "torch"):
+    digest.update(f"python {platform.python_version()}".encode())
+    for package in COMPUTING_LIBRARIES:
         digest.update(f"{package} {_version(package)}".encode())
     for entry in SCENARIO_CODE:
         top = root / entry
@@ -175,6 +181,12 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "min_margin_m": min(r.min_margin_m for r in runs),
             "max_override_age_s": max(r.max_override_age_s for r in runs),
             "min_true_distance_moving_m": min(r.min_true_distance_moving_m for r in runs),
+            # NaN where every run was journaled before these were measured.
+            "min_true_margin_m": _journaled(min, [r.min_true_margin_m for r in runs]),
+            "max_distance_overestimate_m": _journaled(
+                max, [r.max_distance_overestimate_m for r in runs]
+            ),
+            "mean_near_stop_time_s": _journaled(np.mean, [r.near_stop_time_s for r in runs]),
             "mean_stop_time_s": float(np.mean([r.stop_time_s for r in runs])),
             "mean_stop_fail_safe_s": float(np.mean([r.stop_fail_safe_s for r in runs])),
             "mean_reduced_time_s": float(np.mean([r.reduced_time_s for r in runs])),
@@ -258,6 +270,12 @@ def _not_journaled(value) -> bool:
     return isinstance(value, float) and math.isnan(value)
 
 
+def _journaled(aggregate: Callable, values: list[float]) -> float:
+    """The aggregate over the runs that measured a metric (NaN: journaled before it was)."""
+    measured = [v for v in values if not math.isnan(v)]
+    return float(aggregate(measured)) if measured else math.nan
+
+
 def _reduction(modes: dict, mode: str, stop_time: Callable[[dict], float]) -> float:
     baseline = stop_time(modes["constant"])
     return 1.0 - stop_time(modes[mode]) / baseline if baseline > 0 else 0.0
@@ -273,6 +291,9 @@ def _versus_constant(modes: dict, mode: str) -> dict:
         "stop_time_reduction_on_separation": _reduction(
             modes, mode, lambda m: m["mean_stop_time_s"] - m["mean_stop_fail_safe_s"]
         ),
+        # Counting a crawl (applied k under 0.01) as stopped: the ideal bound, which decides
+        # on the true distance, holds a robot just outside S creeping at k of 1e-4.
+        "near_stop_time_reduction": _reduction(modes, mode, lambda m: m["mean_near_stop_time_s"]),
         "goal_stop_time_reduction": GOAL_STOP_REDUCTION,
         "stop_time_goal_met": reduction >= GOAL_STOP_REDUCTION,
         f"{mode}_cycle_time_ratio": ratio,
@@ -328,18 +349,28 @@ def _markdown(summary: dict) -> str:
         f"at random), the whole pipeline in process. With nobody in the cell the robot does "
         f"{summary['cycles_without_person']:.2f} task cycles in that time.",
         "",
-        "| mode | runs | violations | contacts | min d-S m | min true distance moving m "
-        "| stop s | of it fail-safe s | reduced s | cycles | cycle time ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| mode | runs | violations | contacts | min d-S m | min true d-S m | max d over "
+        "truth m | min true distance moving m | stop s | of it fail-safe s | k < 0.01 s "
+        "| reduced s | cycles | cycle time ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for mode, m in summary["modes"].items():
         lines.append(
             f"| {mode} | {m['runs']} | {m['separation_violations']} | {m['contacts']} | "
-            f"{m['min_margin_m']:.3f} | {m['min_true_distance_moving_m']:.3f} | "
+            f"{m['min_margin_m']:.3f} | {m['min_true_margin_m']:.3f} | "
+            f"{m['max_distance_overestimate_m']:.3f} | {m['min_true_distance_moving_m']:.3f} | "
             f"{m['mean_stop_time_s']:.2f} | {m['mean_stop_fail_safe_s']:.2f} | "
-            f"{m['mean_reduced_time_s']:.2f} | "
+            f"{m['mean_near_stop_time_s']:.2f} | {m['mean_reduced_time_s']:.2f} | "
             f"{m['mean_cycles']:.2f} | {m['cycle_time_ratio']:.2f} |"
         )
+    lines += [
+        "",
+        "Violations count the robot moving on an override whose measurement had d < S (or "
+        "older than T_R plus a control period); min true d-S is the same margin against the "
+        "simulator's true distance at that capture (S at its floor where perception saw "
+        "nobody), so perception's error shows in it (Z_S covers up to 0.10 m of it); the "
+        "true distance while moving is sampled at every control period, braking included.",
+    ]
     versus = summary.get("fis_vs_constant")
     if versus:
         lines += [
@@ -351,14 +382,18 @@ def _markdown(summary: dict) -> str:
             f"{GOAL_CYCLE_RATIO}x: {'met' if versus['cycle_time_goal_met'] else 'NOT met'}). "
             f"Leaving the fail-safe stops out (people lost from view, stale or invalid "
             f"input), the stop time on d <= S alone is "
-            f"{100 * versus['stop_time_reduction_on_separation']:.1f} % lower.",
+            f"{100 * versus['stop_time_reduction_on_separation']:.1f} % lower; counting a "
+            f"crawl (k < 0.01) as stopped, {100 * versus['near_stop_time_reduction']:.1f} % "
+            f"lower.",
         ]
     ideal = summary.get("ideal_vs_constant")
     if ideal:
         lines += [
             "",
             f"The ideal bound (true distance, S at its floor B + C + Z_S + Z_R): stop time "
-            f"{100 * ideal['stop_time_reduction']:.1f} % lower than constant S, cycle time "
+            f"{100 * ideal['stop_time_reduction']:.1f} % lower than constant S "
+            f"({100 * ideal['near_stop_time_reduction']:.1f} % counting a crawl at k < 0.01 "
+            f"as stopped, which it holds a robot just outside S to), cycle time "
             f"{ideal['ideal_cycle_time_ratio']:.2f}x: the least stop time in these scenarios "
             f"of any monitor with eq. 2, these terms and this k(d) that never overestimates "
             f"the distance.",
