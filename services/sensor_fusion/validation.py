@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.sensor_fusion.fusion import Pinhole, project
+from services.sensor_fusion.segmentation import voxel_keys
 
 Label = Literal["person", "not_person", "unverified"]
 
@@ -86,25 +87,13 @@ def shares_in_person_boxes(
 
 
 FOOTPRINT_VOXEL_M = 0.05
-_KEY_BITS = 21  # three signed voxel indices packed into one int64
 _NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
 
 
-def _voxel_keys(points: NDArray[np.floating]) -> NDArray[np.int64]:
-    """The distinct `FOOTPRINT_VOXEL_M` voxels the points occupy, packed."""
+def _voxel_cells(points: NDArray[np.floating]) -> NDArray[np.int64]:
+    """The distinct `FOOTPRINT_VOXEL_M` voxels (N, 3) the points occupy."""
     cells = np.floor(np.asarray(points, dtype=np.float64) / FOOTPRINT_VOXEL_M).astype(np.int64)
-    return np.unique(_pack(cells))
-
-
-def _pack(cells: NDArray[np.int64]) -> NDArray[np.int64]:
-    half = 1 << (_KEY_BITS - 1)
-    shifted = cells + half
-    return (shifted[..., 0] << (2 * _KEY_BITS)) | (shifted[..., 1] << _KEY_BITS) | shifted[..., 2]
-
-
-def _unpack(keys: NDArray[np.int64]) -> NDArray[np.int64]:
-    mask, half = (1 << _KEY_BITS) - 1, 1 << (_KEY_BITS - 1)
-    return np.stack([keys >> (2 * _KEY_BITS), (keys >> _KEY_BITS) & mask, keys & mask], -1) - half
+    return np.unique(cells, axis=0)
 
 
 @dataclass(frozen=True)
@@ -119,15 +108,15 @@ class Footprint:
     def of(cls, points: NDArray[np.floating] | int) -> Footprint:
         if isinstance(points, int | np.integer):
             return cls(int(points), None)
-        cells = _unpack(_voxel_keys(points))
-        near = np.unique(_pack(cells[:, None, :] + _NEIGHBOURS[None, :, :]).ravel())
-        return cls(len(points), near)
+        cells = _voxel_cells(points)
+        around = (cells[:, None, :] + _NEIGHBOURS[None, :, :]).reshape(-1, 3)
+        return cls(len(points), np.unique(voxel_keys(around.T)))
 
     def new_voxels(self, points: NDArray[np.floating] | int) -> int:
         """Voxels of `points` more than one voxel from this footprint (0 without voxels)."""
         if self.near is None or isinstance(points, int | np.integer) or not len(points):
             return 0
-        keys = _voxel_keys(points)
+        keys = voxel_keys(_voxel_cells(points).T)
         return int(np.count_nonzero(~np.isin(keys, self.near, assume_unique=True)))
 
 
