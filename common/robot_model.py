@@ -244,6 +244,12 @@ class RobotModel:
         """The same robot mounted at another pose in the cell."""
         return replace(self, base_transform=np.asarray(base_transform, dtype=np.float64))
 
+    def mounted_as(self, q: ArrayLike, tcp_pose: ArrayLike) -> RobotModel:
+        """The same robot mounted where a robot whose joints `q` put its TCP at `tcp_pose`
+        stands (a robot state's joints and TCP pose)."""
+        base = np.asarray(tcp_pose, dtype=np.float64) @ np.linalg.inv(self.tcp_pose(q))
+        return self.with_base_transform(base)
+
     # ----------------------------------------------------------------------------- kinematics
     def _as_q(self, q: ArrayLike) -> FloatArray:
         q_array = np.asarray(q, dtype=np.float64)

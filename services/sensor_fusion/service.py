@@ -414,11 +414,6 @@ class SensorFusion:
                              "reading, or beyond it): covered, blind or misreading")  # fmt: skip
         return "; ".join(found)
 
-    def _mounted_model(self, state: RobotState):
-        """The robot model where the state's robot stands in the cell."""
-        base = state.tcp_pose @ np.linalg.inv(self._model.tcp_pose(state.q))
-        return self._model.with_base_transform(base)
-
     def _robot_at(self, state: RobotState, stamp_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """The joints and link spheres at the capture: the state moved on by its joint
         velocities over the gap between them, so the closest pair is to the robot as the
@@ -428,7 +423,7 @@ class SensorFusion:
         if abs(gap_s) < EXTRAPOLATE_FROM_S:
             return q, spheres
         q_at = q + np.asarray(state.q_dot) * gap_s
-        centres, radii, _ = self._mounted_model(state).link_spheres(q_at)
+        centres, radii, _ = self._model.mounted_as(state.q, state.tcp_pose).link_spheres(q_at)
         if centres.shape[0] != spheres.shape[0]:  # another robot than the model: as it is
             return q, spheres
         return q_at, np.column_stack([centres, radii])
@@ -492,8 +487,9 @@ class SensorFusion:
                 link_index=-1, cluster_id=-1, human_temperature_c=None, tracked_point=zero3,
                 tracked_velocity=zero3, tracked_covariance=np.eye(6), robot_point_velocity=zero3,
             )  # fmt: skip
-        v_robot = robot_point_velocity(self._mounted_model(robot.state), robot.q,
-                                       robot.state.q_dot, pair.link_index,
+        state = robot.state
+        model = self._model.mounted_as(state.q, state.tcp_pose)
+        v_robot = robot_point_velocity(model, robot.q, state.q_dot, pair.link_index,
                                        pair.robot_point)  # fmt: skip
         return ClosestPoints(
             **header, present=True, human_point=pair.human_point, robot_point=pair.robot_point,

@@ -132,13 +132,15 @@ class WorkcellSim:
     def frame_set(self, t_s: float, stamp_ns: int) -> FrameSet:
         """Render and publish the frames and truth of time `t_s` (scenario time)."""
         with self._runtime.processing():
-            frames = self._world.step(t_s, self._robot_geometry())
+            frames = self._world.step(t_s, self._robot_geometry(stamp_ns))
             self._publish(frames, t_s, stamp_ns)
         self._last_frame_stamp_ns = stamp_ns
         self._step += 1
         return frames
 
-    def _robot_geometry(self) -> RobotGeometry | None:
+    def _robot_geometry(self, stamp_ns: int) -> RobotGeometry | None:
+        """The robot as it stands at the frames' instant: the newest state moved on by its
+        joint velocities to it (in realtime the state is some milliseconds older)."""
         state = self._robot.peek()
         if state is not None and state.q.shape != (self._robot_model.n_joints,):
             self._runtime.counters.add("robot_states_ignored")
@@ -151,10 +153,14 @@ class WorkcellSim:
         if state is None:
             return None
         # Motors sit at the joint origins; place the model where the bridge's robot stands.
-        frames = self._robot_model.link_transforms(state.q)
-        base = state.tcp_pose @ np.linalg.inv(self._robot_model.tcp_pose(state.q))
-        joints = (base @ frames[1:])[:, :3, 3]
-        return RobotGeometry(np.asarray(state.link_spheres), joints)
+        model = self._robot_model.mounted_as(state.q, state.tcp_pose)
+        gap_s = (stamp_ns - state.stamp_ns) / 1e9
+        if abs(gap_s) < 0.001:  # lockstep: the state of this very instant
+            joints = model.link_transforms(state.q)[1:, :3, 3]
+            return RobotGeometry(np.asarray(state.link_spheres), joints)
+        q = np.asarray(state.q) + np.asarray(state.q_dot) * gap_s
+        centres, radii, _ = model.link_spheres(q)
+        return RobotGeometry(np.column_stack([centres, radii]), model.link_transforms(q)[1:, :3, 3])
 
     def _publish(self, frames: FrameSet, t_s: float, stamp_ns: int) -> None:
         cell = self._settings.cell
