@@ -7,6 +7,7 @@ import os
 
 import pytest
 
+from services.safety_fis.separation import SeparationParameters
 from tools.scenarios.closed_loop import ScenarioConfig
 from tools.scenarios.report import run_many, summarise
 
@@ -24,5 +25,8 @@ def test_fifty_scenarios_keep_the_separation_and_never_touch():
         assert m["contacts"] == 0, (mode, m)
         assert m["min_true_distance_moving_m"] > 0.0, (mode, m)  # never a contact
         assert m["max_override_age_s"] <= 0.15 + 1 / config.control_rate_hz, (mode, m)
+        # Against the truth where it matters (the override the robot moves on), perception's
+        # error stays within the position uncertainty Z_S on these seeds.
+        assert m["min_true_margin_m"] >= -SeparationParameters().z_s, (mode, m)
     # The FIS stops the robot less than the constant baseline on the same scenarios.
     assert summary["fis_vs_constant"]["stop_time_reduction"] > 0.2, summary["fis_vs_constant"]
