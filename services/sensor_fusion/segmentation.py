@@ -330,12 +330,7 @@ def foreground_mask(
     any valid reading within the camera's range is foreground: something appeared where there
     was nothing, and for a safety cell a missed person costs more than a false alarm.
     """
-    depth = np.asarray(depth_mm)
-    if depth.dtype != np.uint16 or depth.shape != background.shape:
-        raise ValueError(
-            f"foreground_mask: expected uint16 {background.shape} depth for camera "
-            f"{background.camera_id!r}, got {depth.dtype} {depth.shape}"
-        )
+    depth = _frame_of(depth_mm, background, "foreground_mask")
     mask = depth < background.limit_mm(eps_bs_m, noise_k)
     mask &= depth != 0
     return mask
@@ -353,9 +348,7 @@ def unseen_background_fraction(
     only ever hides the background (nearer); a camera gone blind (emitter off, lens covered,
     a driver fault) or reading in another unit shows no foreground at all, an empty cell.
     Taken on every `UNSEEN_STRIDE_PX`-th row and column."""
-    depth = np.asarray(depth_mm)
-    if depth.shape != background.shape:
-        raise ValueError(f"depth {depth.shape} for a background of {background.shape}")
+    depth = _frame_of(depth_mm, background, "unseen_background_fraction")
     far, seen = background.far_limit_mm(eps_bs_m, noise_k)
     total = int(np.count_nonzero(seen))
     if total == 0:
@@ -365,6 +358,16 @@ def unseen_background_fraction(
     # catches both "no reading" and "beyond the background".
     unseen = (sample - np.uint16(1)) >= far
     return float(np.count_nonzero(unseen & seen)) / total
+
+
+def _frame_of(depth_mm: U16, background: BackgroundModel, what: str) -> U16:
+    depth = np.asarray(depth_mm)
+    if depth.dtype != np.uint16 or depth.shape != background.shape:
+        raise ValueError(
+            f"{what}: expected uint16 {background.shape} depth for camera "
+            f"{background.camera_id!r}, got {depth.dtype} {depth.shape}"
+        )
+    return depth
 
 
 def pixels_to_cell_points(
