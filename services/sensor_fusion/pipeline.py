@@ -34,7 +34,7 @@ from services.sensor_fusion.segmentation import (
     voxel_keys,
 )
 from services.sensor_fusion.self_filter import remove_robot_points
-from services.sensor_fusion.tracking import ClosestPointTracker, TrackedPoint
+from services.sensor_fusion.tracking import ClosestPointTracker, MotionModel, TrackedPoint
 from services.sensor_fusion.validation import Label, VerdictBook
 
 
@@ -60,6 +60,11 @@ class PerceptionConfig:
     # the detector showed not a person: about the static part of S (B + C + Z_S + Z_R), where
     # an arm merged into a decoy's cluster must not be ignored.
     decoy_guard_m: float = 0.4
+    # The closest point's Kalman filter (tracking.py): constant acceleration lags a reach
+    # about half as much as constant velocity (benchmarks/bench_tracking_lag.py).
+    tracking_model: MotionModel = "constant_acceleration"
+    tracking_jerk_sigma: float = 50.0  # m/s^3, the constant-acceleration model's
+    tracking_accel_sigma: float = 3.0  # m/s^2, the constant-velocity model's
 
 
 @dataclass(frozen=True)
@@ -127,7 +132,10 @@ class PerceptionPipeline:
         self.thermal_viewpoint = thermal_viewpoint
         self.verdicts = verdicts or VerdictBook()
         self._ids = ClusterTracker(voxel_m=config.cluster_tolerance_m)
-        self._tracker = ClosestPointTracker()
+        self._tracker = ClosestPointTracker(
+            motion_model=config.tracking_model, jerk_sigma=config.tracking_jerk_sigma,
+            accel_sigma=config.tracking_accel_sigma,
+        )  # fmt: skip
 
     def add_camera(self, camera: DepthCamera) -> None:
         """Take a camera's frames in from the next frame set on (one that came up late)."""

@@ -7,6 +7,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 
 from common.settings import ServiceSettings
+from services.sensor_fusion.tracking import MotionModel
 
 
 class SensorFusionSettings(ServiceSettings):
@@ -42,6 +43,18 @@ class SensorFusionSettings(ServiceSettings):
         description="A depth frame that no longer shows more than this share of its "
         "background (no reading, or beyond it) is a blind, covered or misreading camera: "
         "nothing is published (the simulated cameras: at most about 0.1).",
+    )
+    tracking_model: MotionModel = Field(
+        "constant_acceleration",
+        description="Motion model of the closest point's Kalman filter: constant_acceleration "
+        "follows a reach about twice as closely as constant_velocity, at more speed noise "
+        "when the worker holds still (benchmarks/bench_tracking_lag.py).",
+    )
+    tracking_jerk_sigma: float = Field(
+        50.0, gt=0, description="White-noise jerk of the constant-acceleration model (m/s^3)."
+    )
+    tracking_accel_sigma: float = Field(
+        3.0, gt=0, description="White-noise acceleration of the constant-velocity model (m/s^2)."
     )
     thermal_camera: str = Field("thermal", description="Camera id of the thermal camera.")
     frame_set_tolerance_s: float = Field(

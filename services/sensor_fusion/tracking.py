@@ -2,12 +2,17 @@
 
 Consumes, per frame set, the human point of the closest pair (cell frame, metres), its
 capture time and the cluster it belongs to; produces the filtered position and velocity with
-their covariance. A linear Kalman filter (filterpy) with a constant-velocity model: the
-process noise is that of a white-noise acceleration of standard deviation `accel_sigma`
-(Costanzo et al. tune Q the same way: position and velocity driven by one acceleration
-term). The filter restarts when the closest point jumps to another body part or cluster
-(a jump farther than `jump_m`, a new cluster id) or after a gap in the stream, because a
-velocity estimated across such a jump would be fiction.
+their covariance. A linear Kalman filter (filterpy) on each axis. Its motion model is
+constant acceleration by default: the state holds the acceleration too, driven by a white-noise
+jerk of standard deviation `jerk_sigma`. The constant-velocity model (the state stops at the
+velocity, driven by a white-noise acceleration of standard deviation `accel_sigma`, as
+Costanzo et al. tune Q) lags a reach: on the UE ADL fingertips its speed falls short of the
+true one by up to 1.4 m/s, where the constant-acceleration model falls short by up to 0.7 m/s
+(`benchmarks/bench_tracking_lag.py`). A velocity that lags makes S too short for the frames of
+the lag, so the faster model is the default; it is noisier when the hand is still, which
+costs S only through alpha. The filter restarts when the closest point jumps to another body
+part or cluster (a jump farther than `jump_m`, a new cluster id) or after a gap in the stream,
+because a velocity estimated across such a jump would be fiction.
 
 `robot_point_velocity` is the velocity of the robot's closest point from the joint
 velocities: v_R = J(q, link, p) q_dot, with the position Jacobian of the point on its link.
@@ -15,7 +20,9 @@ velocities: v_R = J(q, link, p) q_dot, with the position Jacobian of the point o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -24,6 +31,10 @@ from numpy.typing import NDArray
 from common.robot_model import RobotModel
 
 FloatArray = NDArray[np.float64]
+
+
+MotionModel = Literal["constant_velocity", "constant_acceleration"]
+_AXES = np.eye(3)
 
 
 @dataclass(frozen=True)
@@ -38,15 +49,23 @@ class ClosestPointTracker:
     def __init__(
         self,
         *,
+        motion_model: MotionModel = "constant_acceleration",
+        jerk_sigma: float = 50.0,
         accel_sigma: float = 3.0,
         measurement_sigma: float = 0.02,
         initial_velocity_sigma: float = 1.6,
+        initial_accel_sigma: float = 10.0,
         jump_m: float = 0.25,
         max_gap_s: float = 0.5,
     ) -> None:
-        self._accel_var = accel_sigma**2
+        if motion_model not in get_args(MotionModel):
+            raise ValueError(f"motion_model {motion_model!r}: one of {get_args(MotionModel)}")
+        self._order = 3 if motion_model == "constant_acceleration" else 2
+        # The white noise drives the state's highest derivative: jerk, or acceleration.
+        self._noise_var = (jerk_sigma if self._order == 3 else accel_sigma) ** 2
         self._measurement_var = measurement_sigma**2
-        self._velocity_var = initial_velocity_sigma**2
+        self._initial_var = [measurement_sigma**2, initial_velocity_sigma**2,
+                             initial_accel_sigma**2][: self._order]  # fmt: skip
         self._jump_m = jump_m
         self._max_gap_s = max_gap_s
         self._filter: KalmanFilter | None = None
@@ -66,8 +85,8 @@ class ClosestPointTracker:
             self._filter.update(z)
             restarted = False
         self._last_time, self._cluster = time_s, cluster_id
-        x = self._filter.x.reshape(6)
-        return TrackedPoint(x[:3].copy(), x[3:].copy(), self._filter.P.copy(), restarted)
+        x = self._filter.x.reshape(-1)
+        return TrackedPoint(x[:3].copy(), x[3:6].copy(), self._filter.P[:6, :6].copy(), restarted)
 
     def _must_restart(self, z: FloatArray, time_s: float, cluster_id: int) -> bool:
         if self._filter is None or self._last_time is None:
@@ -78,19 +97,31 @@ class ClosestPointTracker:
         return float(np.linalg.norm(z - self._filter.x[:3, 0])) > self._jump_m
 
     def _start(self, z: FloatArray) -> None:
-        kf = KalmanFilter(dim_x=6, dim_z=3)
-        kf.x = np.concatenate([z, np.zeros(3)]).reshape(6, 1)
-        kf.P = np.diag([self._measurement_var] * 3 + [self._velocity_var] * 3)
-        kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        kf.R = np.eye(3) * self._measurement_var
+        n = 3 * self._order
+        kf = KalmanFilter(dim_x=n, dim_z=3)
+        kf.x = np.concatenate([z, np.zeros(n - 3)]).reshape(n, 1)
+        kf.P = np.kron(np.diag(self._initial_var), _AXES)
+        kf.H = np.hstack([_AXES, np.zeros((3, n - 3))])
+        kf.R = _AXES * self._measurement_var
         self._filter = kf
 
     def _predict(self, dt: float) -> None:
         kf = self._filter
-        kf.F = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
-        q = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]]) * self._accel_var
-        kf.Q = np.kron(q, np.eye(3))
+        kf.F = np.kron(_taylor_transition(self._order, dt), _AXES)
+        # The white noise is a highest derivative held constant over the step.
+        gain = np.array([dt ** (self._order - i) / math.factorial(self._order - i)
+                         for i in range(self._order)])  # fmt: skip
+        kf.Q = np.kron(np.outer(gain, gain) * self._noise_var, _AXES)
         kf.predict()
+
+
+def _taylor_transition(order: int, dt: float) -> FloatArray:
+    """One axis's state (position, velocity[, acceleration]) moved on by dt."""
+    transition = np.zeros((order, order))
+    for i in range(order):
+        for j in range(i, order):
+            transition[i, j] = dt ** (j - i) / math.factorial(j - i)
+    return transition
 
 
 def robot_point_velocity(

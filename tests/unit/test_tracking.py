@@ -1,12 +1,15 @@
 import numpy as np
+import pytest
 
 from common.robot_model import sia5d
 from services.sensor_fusion.tracking import ClosestPointTracker, robot_point_velocity
 
 
-def test_constant_velocity_is_recovered_from_noisy_points():
+@pytest.mark.parametrize("model", [{"motion_model": "constant_velocity", "accel_sigma": 0.5},
+                                   {"motion_model": "constant_acceleration", "jerk_sigma": 2.0}])  # fmt: skip
+def test_constant_velocity_is_recovered_from_noisy_points(model):
     rng = np.random.default_rng(1)
-    tracker = ClosestPointTracker(accel_sigma=0.5, measurement_sigma=0.01)
+    tracker = ClosestPointTracker(**model, measurement_sigma=0.01)
     velocity = np.array([-0.8, 0.3, 0.0])
     for i in range(60):
         t = i / 30
@@ -16,6 +19,24 @@ def test_constant_velocity_is_recovered_from_noisy_points():
     assert np.allclose(tracked.velocity, velocity, atol=0.08)
     assert tracked.covariance.shape == (6, 6)
     assert np.all(np.linalg.eigvalsh(tracked.covariance) > 0)
+
+
+def test_constant_acceleration_catches_up_with_a_reach_the_velocity_model_lags():
+    # A hand from rest at 10 m/s^2 for 0.3 s (to 3 m/s, a fast UE ADL reach), seen at 30 Hz.
+    lag = {}
+    for model in ("constant_velocity", "constant_acceleration"):
+        tracker = ClosestPointTracker(motion_model=model)
+        for i in range(25):
+            accelerating = min(max(i / 30 - 0.5, 0.0), 0.3)
+            position = np.array([5.0 * accelerating**2, 0.0, 0.0])
+            tracked = tracker.update(position, i / 30, cluster_id=1)
+        lag[model] = 10.0 * accelerating - tracked.velocity[0]
+    assert abs(lag["constant_acceleration"]) < 0.1 and lag["constant_velocity"] > 0.9
+
+
+def test_an_unknown_motion_model_is_refused():
+    with pytest.raises(ValueError, match="motion_model"):
+        ClosestPointTracker(motion_model="constant_jerk")
 
 
 def test_restarts_on_jump_new_cluster_and_gap():
