@@ -31,6 +31,7 @@ IntArray = NDArray[np.intp]
 
 #: Version of the JSON layout written by ``common.urdf`` and read by :func:`read_sphere_json`.
 SPHERE_FILE_FORMAT = 1
+EXTRAPOLATE_FROM_S = 0.001  # a robot state this close to the frames is of their instant
 
 _SIA5D_SPHERE_FILE = "sia5d_spheres.json"
 
@@ -323,6 +324,15 @@ class RobotModel:
 
 
 # --------------------------------------------------------------------------------- sphere data
+def joints_moved_on(q: ArrayLike, q_dot: ArrayLike, gap_s: float) -> FloatArray | None:
+    """A robot state's joints moved on by its joint velocities over `gap_s`, for frames
+    captured that long after it; None within `EXTRAPOLATE_FROM_S`, where the state's own
+    link spheres are those of the frames' instant (lockstep)."""
+    if abs(gap_s) < EXTRAPOLATE_FROM_S:
+        return None
+    return np.asarray(q, dtype=np.float64) + np.asarray(q_dot, dtype=np.float64) * gap_s
+
+
 def read_sphere_json(data: Mapping[str, Any], link_names: Sequence[str]) -> list[LinkGeometry]:
     """Link geometries, ordered like ``link_names``, from a parsed sphere file.
 

@@ -35,7 +35,7 @@ from common.messages import (
     RobotState,
     ThermalFrame,
 )
-from common.robot_model import sia5d
+from common.robot_model import joints_moved_on, sia5d
 from common.runtime import ServiceRuntime, ThrottledLog
 from services.sensor_fusion.person_check import (
     DEFAULT_WEIGHTS,
@@ -65,7 +65,6 @@ STALE_CAMERA_S = 0.5
 CLOCK_STEP_S = 1.0
 INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
 # A robot state closer than this to the frames is taken as it is (125 Hz: usually within 4 ms).
-EXTRAPOLATE_FROM_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -422,10 +421,9 @@ class SensorFusion:
         velocities over the gap between them, so the closest pair is to the robot as the
         frames show it, not as it was up to `MAX_ROBOT_STATE_GAP_S` before."""
         q, spheres = np.asarray(state.q), np.asarray(state.link_spheres)
-        gap_s = (stamp_ns - state.stamp_ns) / 1e9
-        if abs(gap_s) < EXTRAPOLATE_FROM_S:
+        q_at = joints_moved_on(q, state.q_dot, (stamp_ns - state.stamp_ns) / 1e9)
+        if q_at is None:
             return q, spheres
-        q_at = q + np.asarray(state.q_dot) * gap_s
         centres, radii, _ = self._model.mounted_as(state.q, state.tcp_pose).link_spheres(q_at)
         if centres.shape[0] != spheres.shape[0]:  # another robot than the model: as it is
             return q, spheres

@@ -91,9 +91,8 @@ _NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).
 
 
 def _voxel_cells(points: NDArray[np.floating]) -> NDArray[np.int64]:
-    """The distinct `FOOTPRINT_VOXEL_M` voxels (N, 3) the points occupy."""
-    cells = np.floor(np.asarray(points, dtype=np.float64) / FOOTPRINT_VOXEL_M).astype(np.int64)
-    return np.unique(cells, axis=0)
+    """The `FOOTPRINT_VOXEL_M` voxel (N, 3) of each point."""
+    return np.floor(np.asarray(points, dtype=np.float64) / FOOTPRINT_VOXEL_M).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -108,7 +107,7 @@ class Footprint:
     def of(cls, points: NDArray[np.floating] | int) -> Footprint:
         if isinstance(points, int | np.integer):
             return cls(int(points), None)
-        cells = _voxel_cells(points)
+        cells = np.unique(_voxel_cells(points), axis=0)
         around = (cells[:, None, :] + _NEIGHBOURS[None, :, :]).reshape(-1, 3)
         return cls(len(points), np.unique(voxel_keys(around.T)))
 
@@ -116,7 +115,7 @@ class Footprint:
         """Voxels of `points` more than one voxel from this footprint (0 without voxels)."""
         if self.near is None or isinstance(points, int | np.integer) or not len(points):
             return 0
-        keys = voxel_keys(_voxel_cells(points).T)
+        keys = np.unique(voxel_keys(_voxel_cells(points).T))  # every frame: 1-D, not rows
         return int(np.count_nonzero(~np.isin(keys, self.near, assume_unique=True)))
 
 

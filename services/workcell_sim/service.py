@@ -27,7 +27,7 @@ from common.messages import (
     SpeedOverride,
     ThermalFrame,
 )
-from common.robot_model import sia5d
+from common.robot_model import joints_moved_on, sia5d
 from common.runtime import ServiceRuntime, ThrottledLog
 from services.workcell_sim.cameras import CameraSpec
 from services.workcell_sim.motion import motion_source
@@ -154,11 +154,10 @@ class WorkcellSim:
             return None
         # Motors sit at the joint origins; place the model where the bridge's robot stands.
         model = self._robot_model.mounted_as(state.q, state.tcp_pose)
-        gap_s = (stamp_ns - state.stamp_ns) / 1e9
-        if abs(gap_s) < 0.001:  # lockstep: the state of this very instant
+        q = joints_moved_on(state.q, state.q_dot, (stamp_ns - state.stamp_ns) / 1e9)
+        if q is None:
             joints = model.link_transforms(state.q)[1:, :3, 3]
             return RobotGeometry(np.asarray(state.link_spheres), joints)
-        q = np.asarray(state.q) + np.asarray(state.q_dot) * gap_s
         centres, radii, _ = model.link_spheres(q)
         return RobotGeometry(np.column_stack([centres, radii]), model.link_transforms(q)[1:, :3, 3])
 
