@@ -2,15 +2,15 @@
 
 Consumes, per frame set, the human point of the closest pair (cell frame, metres), its
 capture time and the cluster it belongs to; produces the filtered position and velocity with
-their covariance. A linear Kalman filter (filterpy) on each axis. Its motion model is
-constant acceleration by default: the state holds the acceleration too, driven by a white-noise
-jerk of standard deviation `jerk_sigma`. The constant-velocity model (the state stops at the
-velocity, driven by a white-noise acceleration of standard deviation `accel_sigma`, as
-Costanzo et al. tune Q) lags a reach: on the UE ADL fingertips its speed falls short of the
-true one by up to 1.4 m/s, where the constant-acceleration model falls short by up to 0.7 m/s
-(`benchmarks/bench_tracking_lag.py`). A velocity that lags makes S too short for the frames of
-the lag, so the faster model is the default; it is noisier when the hand is still, which
-costs S only through alpha. The filter restarts when the closest point jumps to another body
+their covariance. A linear Kalman filter (filterpy), the three axes independent. Its motion
+model is constant acceleration by default: the state holds the acceleration too, driven by a
+white-noise jerk of standard deviation `jerk_sigma`. The constant-velocity model (the state
+stops at the velocity, driven by a white-noise acceleration of standard deviation
+`accel_sigma`, as Costanzo et al. tune Q) lags a reach: on the UE ADL fingertips its speed
+falls short of the true one by up to 1.4 m/s, the constant-acceleration model's by up to
+0.8 m/s (`benchmarks/bench_tracking_lag.py`). A velocity that lags makes S too short for the
+frames of the lag, so the faster model is the default; the price is twice the speed noise
+while the hand holds still, which raises S a little through v_H and alpha. The filter restarts when the closest point jumps to another body
 part or cluster (a jump farther than `jump_m`, a new cluster id) or after a gap in the stream,
 because a velocity estimated across such a jump would be fiction.
 
