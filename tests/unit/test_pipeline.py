@@ -192,7 +192,15 @@ def _in_view(spec, keypoints) -> bool:
     return bool(inside.mean() > 0.5)
 
 
-def test_the_tracked_velocity_follows_the_reaching_hand(setup):
+# Stated tolerances (median, p90 of |v - v_true|, m/s) at hand speeds up to 1.2 m/s; measured
+# 0.22 and 0.55 with constant velocity, 0.30 and 0.78 with constant acceleration. Both lag
+# the hand's accelerations and follow the closest point's sliding over the hand's surface;
+# constant acceleration lags less and is noisier (bench_tracking_lag.py weighs the two).
+VELOCITY_TOLERANCE = {"constant_velocity": (0.25, 0.6), "constant_acceleration": (0.35, 0.85)}
+
+
+@pytest.mark.parametrize("model", sorted(VELOCITY_TOLERANCE))
+def test_the_tracked_velocity_follows_the_reaching_hand(setup, model):
     """Kalman velocity of the closest point against the true hand velocity (central
     differences of the simulator's keypoints) while the reaching hand is the closest part.
 
@@ -206,7 +214,7 @@ def test_the_tracked_velocity_follows_the_reaching_hand(setup):
     reaches = {motion.truth_at(t) for t in np.arange(0.0, EPISODE_S, 0.1)} - {motion.truth_at(0)}
     errors, speeds = [], []
     for reach in sorted(reaches, key=lambda r: r.start_s):
-        pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
+        pipeline = PerceptionPipeline(PerceptionConfig(tracking_model=model), cameras, thermal)
         probe = np.array([[*boxes[reach.region], 0.25, 0.05]])
         hand = KEYPOINT_INDEX[f"{reach.hand[0]}_hand"]
         since_restart = 0
@@ -225,10 +233,8 @@ def test_the_tracked_velocity_follows_the_reaching_hand(setup):
                 speeds.append(np.linalg.norm(true_velocity))
     summary = (np.median(errors), np.percentile(errors, 90), max(speeds), len(errors))
     assert len(errors) > 30 and max(speeds) > 0.5, summary
-    # Stated tolerance, at hand speeds up to 1.2 m/s: median 0.25 m/s, p90 0.6 m/s (measured
-    # 0.22 and 0.55: the constant-velocity model with the paper's Q lags the hand's
-    # accelerations, and the closest point slides over the hand's surface).
-    assert np.median(errors) < 0.25 and np.percentile(errors, 90) < 0.6, summary
+    median, p90 = VELOCITY_TOLERANCE[model]
+    assert np.median(errors) < median and np.percentile(errors, 90) < p90, summary
 
 
 def test_thin_points_keeps_the_first_point_of_every_voxel():
