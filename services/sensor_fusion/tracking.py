@@ -10,9 +10,10 @@ stops at the velocity, driven by a white-noise acceleration of standard deviatio
 falls short of the true one by up to 1.4 m/s, the constant-acceleration model's by up to
 0.8 m/s (`benchmarks/bench_tracking_lag.py`). A velocity that lags makes S too short for the
 frames of the lag, so the faster model is the default; the price is twice the speed noise
-while the hand holds still, which raises S a little through v_H and alpha. The filter restarts when the closest point jumps to another body
-part or cluster (a jump farther than `jump_m`, a new cluster id) or after a gap in the stream,
-because a velocity estimated across such a jump would be fiction.
+while the hand holds still, which raises S a little through v_H and alpha. The filter
+restarts when the closest point jumps to another body part or cluster (a jump farther than
+`jump_m`, a new cluster id) or after a gap in the stream, because a velocity estimated
+across such a jump would be fiction.
 
 `robot_point_velocity` is the velocity of the robot's closest point from the joint
 velocities: v_R = J(q, link, p) q_dot, with the position Jacobian of the point on its link.

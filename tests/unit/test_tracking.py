@@ -4,9 +4,11 @@ import pytest
 from common.robot_model import sia5d
 from services.sensor_fusion.tracking import ClosestPointTracker, robot_point_velocity
 
+MODELS = ({"motion_model": "constant_velocity", "accel_sigma": 0.5},
+          {"motion_model": "constant_acceleration", "jerk_sigma": 2.0})  # fmt: skip
 
-@pytest.mark.parametrize("model", [{"motion_model": "constant_velocity", "accel_sigma": 0.5},
-                                   {"motion_model": "constant_acceleration", "jerk_sigma": 2.0}])  # fmt: skip
+
+@pytest.mark.parametrize("model", MODELS)
 def test_constant_velocity_is_recovered_from_noisy_points(model):
     rng = np.random.default_rng(1)
     tracker = ClosestPointTracker(**model, measurement_sigma=0.01)
