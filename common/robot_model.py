@@ -31,7 +31,8 @@ IntArray = NDArray[np.intp]
 
 #: Version of the JSON layout written by ``common.urdf`` and read by :func:`read_sphere_json`.
 SPHERE_FILE_FORMAT = 1
-EXTRAPOLATE_FROM_S = 0.001  # a robot state this close to the frames is of their instant
+# A robot state this close to the frames is of their instant (125 Hz: usually within 4 ms).
+EXTRAPOLATE_FROM_S = 0.001
 
 _SIA5D_SPHERE_FILE = "sia5d_spheres.json"
 
@@ -323,7 +324,6 @@ class RobotModel:
         return bool(np.all(inside))
 
 
-# --------------------------------------------------------------------------------- sphere data
 def joints_moved_on(q: ArrayLike, q_dot: ArrayLike, gap_s: float) -> FloatArray | None:
     """A robot state's joints moved on by its joint velocities over `gap_s`, for frames
     captured that long after it; None within `EXTRAPOLATE_FROM_S`, where the state's own
@@ -333,6 +333,7 @@ def joints_moved_on(q: ArrayLike, q_dot: ArrayLike, gap_s: float) -> FloatArray 
     return np.asarray(q, dtype=np.float64) + np.asarray(q_dot, dtype=np.float64) * gap_s
 
 
+# --------------------------------------------------------------------------------- sphere data
 def read_sphere_json(data: Mapping[str, Any], link_names: Sequence[str]) -> list[LinkGeometry]:
     """Link geometries, ordered like ``link_names``, from a parsed sphere file.
 

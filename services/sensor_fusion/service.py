@@ -64,7 +64,6 @@ STALE_CAMERA_S = 0.5
 # Frames this much older than the last frame set mean a clock step, not a late frame.
 CLOCK_STEP_S = 1.0
 INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
-# A robot state closer than this to the frames is taken as it is (125 Hz: usually within 4 ms).
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from common.robot_model import (
     Joint,
     LinkGeometry,
     RobotModel,
+    joints_moved_on,
     matrix_to_rpy,
     rpy_to_matrix,
     sia5d,
@@ -206,3 +207,10 @@ def test_model_is_immutable(robot):
         robot.base_transform[0, 3] = 1.0
     with pytest.raises(AttributeError):
         robot.name = "other"  # type: ignore[misc]
+
+
+def test_a_robot_state_is_moved_on_to_the_frames_only_beyond_a_millisecond():
+    q, q_dot = np.zeros(7), np.full(7, 0.5)
+    assert joints_moved_on(q, q_dot, 0.0009) is None  # lockstep: the state's own spheres
+    assert np.allclose(joints_moved_on(q, q_dot, 0.004), 0.002)
+    assert np.allclose(joints_moved_on(q, q_dot, -0.004), -0.002)  # frames before the state
