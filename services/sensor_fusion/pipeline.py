@@ -60,8 +60,8 @@ class PerceptionConfig:
     # the detector showed not a person: about the static part of S (B + C + Z_S + Z_R), where
     # an arm merged into a decoy's cluster must not be ignored.
     decoy_guard_m: float = 0.4
-    # The closest point's Kalman filter (tracking.py): constant acceleration lags a reach
-    # about half as much as constant velocity (benchmarks/bench_tracking_lag.py).
+    # The closest point's Kalman filter (tracking.py): constant acceleration lags a recorded
+    # reach about half as much as constant velocity (benchmarks/bench_tracking_lag.py).
     tracking_model: MotionModel = "constant_acceleration"
     tracking_jerk_sigma: float = 50.0  # m/s^3, the constant-acceleration model's
     tracking_accel_sigma: float = 3.0  # m/s^2, the constant-velocity model's

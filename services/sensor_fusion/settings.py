@@ -47,8 +47,8 @@ class SensorFusionSettings(ServiceSettings):
     tracking_model: MotionModel = Field(
         "constant_acceleration",
         description="Motion model of the closest point's Kalman filter: constant_acceleration "
-        "follows a reach about twice as closely as constant_velocity, at more speed noise "
-        "when the worker holds still (benchmarks/bench_tracking_lag.py).",
+        "lags a recorded reach about half as much as constant_velocity, at twice the speed "
+        "noise when the worker holds still (benchmarks/bench_tracking_lag.py).",
     )
     tracking_jerk_sigma: float = Field(
         50.0, gt=0, description="White-noise jerk of the constant-acceleration model (m/s^3)."
