@@ -70,6 +70,7 @@ class Track:
     towards: np.ndarray  # (T, 3) unit approach direction
     judged: np.ndarray  # (T,) bool: frames the shortfall counts on
     still: np.ndarray  # (T,) bool: frames the noise when still counts on
+    cluster_ids: np.ndarray  # (T,) int: a new id restarts the track, as in the pipeline
 
 
 def recorded_tracks(root: Path, rate_hz: float, tasks: str, noise_m: float, moving: float,
@@ -96,7 +97,8 @@ def recorded_tracks(root: Path, rate_hz: float, tasks: str, noise_m: float, movi
         speed = np.linalg.norm(velocity, axis=1)
         towards = velocity / np.maximum(speed, 1e-9)[:, None]
         measured = position + rng.normal(0.0, noise_m, position.shape)
-        out.append(Track(times, measured, velocity, towards, speed > moving, speed < STILL_SPEED))
+        out.append(Track(times, measured, velocity, towards, speed > moving, speed < STILL_SPEED,
+                         np.zeros(len(times), dtype=int)))  # fmt: skip
     return out
 
 
@@ -130,18 +132,20 @@ def _reach_track(cell, motion, pipeline, reach, probe, rate_hz: float) -> Track:
     measured = np.full((len(times), 3), np.nan)
     velocity, towards = np.zeros((len(times), 3)), np.zeros((len(times), 3))
     judged = np.zeros(len(times), dtype=bool)
+    cluster_ids = np.full(len(times), -1)
     for i, t in enumerate(times):
         frames = cell.step(t, None)
         result = pipeline.process(frames.depth_mm, np.array([[*probe, 0.05]]), np.array([0]), t)
         if result.closest is None:
             continue
         point = np.asarray(result.closest.human_point)
-        measured[i] = point
+        measured[i], cluster_ids[i] = point, result.closest_cluster_id
         velocity[i] = (np.asarray(motion.pose_at(t + dt / 2))[hand]
                        - np.asarray(motion.pose_at(t - dt / 2))[hand]) / dt  # fmt: skip
         towards[i] = (probe - point) / np.linalg.norm(probe - point)
         judged[i] = np.linalg.norm(point - frames.truth.keypoints[hand]) < ON_HAND_M
-    return Track(times, measured, velocity, towards, judged, np.zeros(len(times), dtype=bool))
+    still = np.zeros(len(times), dtype=bool)
+    return Track(times, measured, velocity, towards, judged, still, cluster_ids)
 
 
 def tracker_options(spec: str) -> dict:
@@ -163,7 +167,7 @@ def measure(tracks: list[Track], options: dict) -> dict:
             if np.isnan(point[0]):
                 tracker.reset()
                 continue
-            tracked = tracker.update(point, float(t), cluster_id=0)
+            tracked = tracker.update(point, float(t), int(track.cluster_ids[i]))
             trusted = velocity_sigma(tracked.covariance) <= trusted_limit
             if track.judged[i]:
                 taken = float(tracked.velocity @ track.towards[i]) if trusted else iso_speed
