@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -11,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from launcher.supervisor import free_port
-from tests.conftest import REPO
+from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.e2e
 MODULES = ("services.router", "services.robot_bridge", "services.workcell_sim",
@@ -195,6 +197,33 @@ def test_the_closed_loop_benchmark_shows_its_own_defaults():
 def test_scenarios_reproduce_needs_runs_to_run_again(tmp_path):
     result = _run("tools.scenarios", "--reproduce", "2", "--out", str(tmp_path))
     assert result.returncode == 2 and "no runs with these settings" in result.stderr
+
+
+def test_scenarios_stopped_with_ctrl_c_keep_their_journal_and_print_no_traceback(tmp_path):
+    journal = tmp_path / "runs.jsonl"
+    # A session of its own, so the interrupt reaches the runner and its workers as Ctrl-C
+    # in a terminal reaches the foreground process group, and nothing else.
+    process = subprocess.Popen(
+        [sys.executable, "-m", "tools.scenarios", "--seeds", "40", "--jobs", "2",
+         "--duration", "1", "--modes", "fis", "--out", str(tmp_path)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        wait_for(lambda: journal.exists() and journal.read_text().count("\n") >= 1, 120,
+                 "a journaled run")  # fmt: skip
+        os.killpg(process.pid, signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    lines = journal.read_text().splitlines()
+    assert 1 <= len(lines) < 40
+    assert f"stopped: {journal} holds {len(lines)} runs" in stderr
+    assert all(json.loads(line)["result"]["mode"] == "fis" for line in lines)
 
 
 def test_sensor_fusion_refuses_missing_detector_weights(tmp_path):

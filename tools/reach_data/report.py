@@ -15,7 +15,6 @@ import json
 import logging
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
@@ -37,6 +36,7 @@ from services.predictor.predictor import RegionPredictor
 from services.predictor.recording import Recording
 from services.predictor.training import TrainConfig, calibration_folds, fit_forest, train_model
 from services.workcell_sim.mocap import list_trials
+from tools.parallel import ordered_map
 from tools.reach_data.simulate import (
     SimulatedRecorder,
     procedural_episode,
@@ -197,19 +197,10 @@ def frame_tables(
     done = len(paths) - len(todo)
     if progress is not None:
         progress(done, len(paths))
-    if todo:
-        if jobs > 1:
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
-                for _ in pool.map(_make_table, todo):
-                    done += 1
-                    if progress is not None:
-                        progress(done, len(paths))
-        else:
-            for item in todo:
-                _make_table(item)
-                done += 1
-                if progress is not None:
-                    progress(done, len(paths))
+    for _ in ordered_map(_make_table, todo, jobs):
+        done += 1
+        if progress is not None:
+            progress(done, len(paths))
     rendered = {s: FrameTable.load(p) for s, p in paths.items()}
     return [retimed(rendered[s.rendered], s.tempo, features.frame_period_s) for s in sources]
 

@@ -13,7 +13,7 @@ that the gap between the FIS and the bound splits into the velocity terms and pe
 Prints the aggregates and writes summary.json, report.md and the plots to --out: figs. 15
 and 17 from a FIS run, fig. 18 when a seed ran in both the FIS and the constant mode; the
 last line names what was written. Exit code 1 if any run broke the separation invariant or
-had a contact.
+had a contact, 130 when stopped with Ctrl-C (which ends the workers and keeps the journal).
 
 Each run's metrics go to --out/runs.jsonl as it ends, stamped with a digest of the code and
 the scenario settings: a long run that is stopped keeps what it did, and the same command
@@ -115,10 +115,21 @@ def main(
         print(f"need --modes from {','.join(MODES)}", file=sys.stderr)
         return 2
     config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
-    if args.reproduce is not None:
-        return _reproduce(Journal(args.out / "runs.jsonl", config), args.reproduce, args.jobs)
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    journal = Journal(args.out / "runs.jsonl", config, fresh=args.fresh)
+    path = args.out / "runs.jsonl"
+    try:
+        if args.reproduce is not None:
+            return _reproduce(Journal(path, config), args.reproduce, args.jobs)
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        return _run(Journal(path, config, fresh=args.fresh), seeds, modes, args)
+    except KeyboardInterrupt:
+        kept = len(Journal(path, config).done())
+        print(f"\nstopped: {path} holds {kept} runs of this code with these settings, which "
+              "the same command takes up", file=sys.stderr)  # fmt: skip
+        return 130
+
+
+def _run(journal: Journal, seeds: range, modes: tuple[str, ...], args: argparse.Namespace) -> int:
+    config = journal.config
     results = run_many(
         seeds,
         modes,

@@ -14,15 +14,14 @@ import hashlib
 import json
 import math
 import platform
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import ExitStack
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
+from tools.parallel import ordered_map
 from tools.scenarios.closed_loop import (
     MODES,
     Mode,
@@ -43,15 +42,6 @@ def _run(args: tuple[int, Mode, ScenarioConfig]) -> ScenarioResult:
     return run_scenario(*args)
 
 
-def _run_all(work: list[tuple[int, Mode, ScenarioConfig]], jobs: int) -> Iterator[ScenarioResult]:
-    """The scenarios of `work` in order, in `jobs` processes when there is more than one."""
-    with ExitStack() as stack:
-        mapper = map
-        if jobs > 1 and len(work) > 1:
-            mapper = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
-        yield from mapper(_run, work)
-
-
 def _metrics(result: ScenarioResult) -> dict:
     """A run's metrics, as journaled and summarised: everything but its series."""
     return {k: v for k, v in asdict(result).items() if k != "series"}
@@ -69,6 +59,7 @@ SCENARIO_CODE = (
     "tools/scenarios",
     "tools/simcell.py",
     "tools/progress.py",
+    "tools/parallel.py",
 )
 
 
@@ -155,7 +146,7 @@ def run_many(
     done = len(work) - len(todo)
     if progress is not None and done:
         progress(done, len(work))
-    for result in _run_all(todo, jobs):
+    for result in ordered_map(_run, todo, jobs):
         results[(result.seed, result.mode)] = result
         if journal is not None:
             journal.add(result)
@@ -232,7 +223,7 @@ def reproduce(
     chosen += [rest[i] for i in rng.permutation(len(rest))]
     work = [(seed, mode, journal.config) for seed, mode in chosen[:count]]
     reproductions = []
-    for result in _run_all(work, jobs):
+    for result in ordered_map(_run, work, jobs):
         code, old = entries[(result.seed, result.mode)]
         changed = _differences(old, result)
         rounding = {k: v for k, v in changed.items() if _rounding_only(*v)}

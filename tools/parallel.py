@@ -1,0 +1,33 @@
+"""Work spread over worker processes, results in order, stopped cleanly by Ctrl-C.
+
+Ctrl-C in a terminal interrupts the whole foreground process group. The workers ignore it,
+so the caller alone gets a KeyboardInterrupt (no traceback per worker), and leaving the
+generator, as that exception does, terminates the workers rather than letting them run the
+rest of the work.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from collections.abc import Callable, Iterator, Sequence
+from typing import TypeVar
+
+Item = TypeVar("Item")
+Result = TypeVar("Result")
+
+
+def _ignore_interrupt() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def ordered_map(
+    function: Callable[[Item], Result], items: Sequence[Item], jobs: int
+) -> Iterator[Result]:
+    """`function` of each item, in order: in `jobs` processes (`function` a module-level
+    function, items picklable) when there is more than one job and item, else in this one."""
+    if jobs <= 1 or len(items) <= 1:
+        yield from map(function, items)
+        return
+    with multiprocessing.Pool(jobs, initializer=_ignore_interrupt) as pool:
+        yield from pool.imap(function, items)
