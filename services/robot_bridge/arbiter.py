@@ -12,7 +12,12 @@ override in force is the minimum k of the sources that are fresh; when none is, 
   current one still lowers that source's k (it does not feed the watchdog);
 - an override holds only while the measurement it was decided on is younger than the time
   its S allowed for (its T_R plus one control period): a safety FIS that keeps re-deciding
-  on an old measurement, or an override that is slow to arrive, stops its source at k = 0.
+  on an old measurement, or an override that is slow to arrive, stops its source at k = 0;
+- a source that is not fresh (never accepted, or its watchdog expired: a replica whose
+  clock is off, or which lags, so that every override it sends is stale) still holds k at
+  most at the k of its newest well-formed override for one watchdog timeout from receipt.
+  Such a hold only ever lowers k: it never makes the robot move, and the source's next
+  accepted override ends it.
 
 Watchdog times are monotonic seconds (a wall-clock step must not extend them); stamps are
 compared with the bridge's stamp clock (wall clock in realtime, simulation time in lockstep).
@@ -38,11 +43,22 @@ class _Source:
         return self.k if now_s <= self.measurement_expires_at else 0.0
 
 
+@dataclass
+class _Hold:
+    """The k of a rejected override from a source that is not fresh, from its receipt."""
+
+    k: float
+    received_s: float
+    source_stamp_ns: int
+    reason: str
+
+
 @dataclass(frozen=True)
 class Verdict:
     accepted: bool
     reason: str
-    lowered: bool = False
+    lowered: bool = False  # a rejected override that lowered a fresh source's k
+    held: bool = False  # a rejected override from a source not fresh, held for a timeout
 
 
 class OverrideArbiter:
@@ -50,6 +66,7 @@ class OverrideArbiter:
         self._timeout_s = watchdog_timeout_s
         self._gate = OverrideGate(max_age_ns=max_age_ns)
         self._sources: dict[str, _Source] = {}
+        self._holds: dict[str, _Hold] = {}
 
     def offer(
         self, source: str, seq: int, stamp_ns: int, k: float, source_stamp_ns: int,
@@ -63,15 +80,16 @@ class OverrideArbiter:
         accepted, reason = self._gate.accept(seq, stamp_ns, k, now_stamp_ns, source)
         entry = self._sources.get(source)
         if not accepted:
-            lowered = (
-                entry is not None
-                and not entry.watchdog.expired(now_s)
-                and not reason.startswith("malformed")
-                and 0.0 <= k < entry.k
-            )
+            if reason.startswith("malformed"):
+                return Verdict(False, reason)
+            if entry is None or entry.watchdog.expired(now_s):
+                self._holds[source] = _Hold(k, now_s, source_stamp_ns, reason)
+                return Verdict(False, reason, held=True)
+            lowered = 0.0 <= k < entry.k
             if lowered:
                 entry.k = k
             return Verdict(False, reason, lowered)
+        self._holds.pop(source, None)
         if entry is None:
             entry = self._sources[source] = _Source(Watchdog(self._timeout_s))
         made_at = now_s - max(0, now_stamp_ns - stamp_ns) / 1e9
@@ -93,14 +111,26 @@ class OverrideArbiter:
     def _fresh(self, now_s: float) -> list[_Source]:
         return list(self._fresh_by_name(now_s).values())
 
+    def _holding(self, now_s: float) -> dict[str, _Hold]:
+        items = tuple(self._holds.items())
+        return {name: h for name, h in items if now_s - h.received_s <= self._timeout_s}
+
+    def _limits(self, now_s: float) -> dict[str, tuple[float, float]]:
+        """Per source that limits k now: (its k, when it was fed or its hold received)."""
+        limits = {n: (s.k_at(now_s), s.fed_at) for n, s in self._fresh_by_name(now_s).items()}
+        for name, hold in self._holding(now_s).items():
+            limits[name] = (hold.k, hold.received_s)
+        return limits
+
     def k_watchdog(self, now_s: float) -> float:
         return 1.0 if self._fresh(now_s) else 0.0
 
     def k_override(self, now_s: float) -> float:
-        """The minimum k of the fresh sources (0 for one whose measurement has expired); 0
-        when none is fresh."""
-        fresh = self._fresh(now_s)
-        return min(s.k_at(now_s) for s in fresh) if fresh else 0.0
+        """The minimum k of the fresh sources (0 for one whose measurement has expired) and
+        of the holds; 0 when no source is fresh."""
+        if not self._fresh(now_s):
+            return 0.0
+        return min(k for k, _ in self._limits(now_s).values())
 
     def measurement_expired(self, now_s: float) -> bool:
         """Whether a fresh source is held at 0 because its measurement is too old."""
@@ -112,15 +142,25 @@ class OverrideArbiter:
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
     def source_in_force(self, now_s: float) -> str | None:
-        """The source whose override is in force: the fresh one with the least k (of those,
-        the one fed last); None when none is fresh."""
-        fresh = self._fresh_by_name(now_s)
-        return min(fresh, key=lambda n: (fresh[n].k_at(now_s), -fresh[n].fed_at), default=None)
+        """The source whose override is in force: of the fresh ones and the holds, the one
+        with the least k (of those, the one fed last); None when none is fresh."""
+        if not self._fresh(now_s):
+            return None
+        limits = self._limits(now_s)
+        return min(limits, key=lambda n: (limits[n][0], -limits[n][1]))
+
+    def hold_in_force(self, now_s: float) -> str | None:
+        """Why the source in force holds k, when a rejected override of its does: else None."""
+        hold = self._holding(now_s).get(self.source_in_force(now_s) or "")
+        return None if hold is None else hold.reason
 
     def source_stamp_ns(self, now_s: float) -> int | None:
         """Capture stamp behind the override in force."""
         source = self.source_in_force(now_s)
-        return None if source is None else self._sources[source].source_stamp_ns
+        if source is None:
+            return None
+        hold = self._holding(now_s).get(source)
+        return hold.source_stamp_ns if hold is not None else self._sources[source].source_stamp_ns
 
     @property
     def sources(self) -> tuple[str, ...]:

@@ -23,7 +23,7 @@ from common.geometry import make_transform, rotation_from_rpy
 from common.messages import RobotState, SimClock, SpeedOverride
 from common.robot_model import RobotModel, sia5d
 from common.runtime import ServiceRuntime, ThrottledLog
-from services.robot_bridge.arbiter import OverrideArbiter
+from services.robot_bridge.arbiter import OverrideArbiter, Verdict
 from services.robot_bridge.controller import ControllerAdapter, SimulatedController
 from services.robot_bridge.settings import RobotBridgeSettings
 from services.robot_bridge.speed_governor import SpeedGovernor
@@ -156,15 +156,16 @@ class RobotBridge:
                 override.source_stamp_ns, now_ns, now_s,
                 measurement_valid_s=override.t_r + self._dt,
             )  # fmt: skip
-            if verdict.lowered:
+            if verdict.lowered or verdict.held:
                 self._source_overrides[override.source] = override  # its k is the source's now
             if not verdict.accepted:
                 self._rejected += 1
                 self._runtime.counters.add("overrides_rejected")
-                lowered = " (it lowered k all the same)" if verdict.lowered else ""
+                if verdict.held:
+                    self._runtime.counters.add("overrides_held")
                 self._throttled.warning(
                     "rejected", "rejected override %d of %s: %s%s", override.seq,
-                    override.source, verdict.reason, lowered,
+                    override.source, verdict.reason, _consequence(verdict, override.k),
                 )  # fmt: skip
                 continue
             self._source_overrides[override.source] = override
@@ -230,6 +231,9 @@ class RobotBridge:
         if self._arbiter.measurement_expired(self._now_s):
             return "the override in force rests on a measurement older than its T_R"
         reason = in_force.reason or "no reason"
+        held = self._arbiter.hold_in_force(self._now_s)
+        if held is not None:
+            reason = f"{reason}; rejected as {held}, so held for one watchdog timeout"
         return f"override k = {self._k_override:.2f} from {in_force.source} ({reason})"
 
     # -- status -------------------------------------------------------------------------------
@@ -317,3 +321,11 @@ class RobotBridge:
                            "source_stamp_ns": now_ns, "applied_k": 0.0}  # fmt: skip
                 self._last_state = self._last_state.model_copy(update=stopped)
                 self._state_pub.put(self._last_state)
+
+
+def _consequence(verdict: Verdict, k: float) -> str:
+    if verdict.lowered:
+        return " (it lowered k all the same)"
+    if verdict.held:
+        return f" (its source is not fresh: k is held at most {k:.2f} for a watchdog timeout)"
+    return ""

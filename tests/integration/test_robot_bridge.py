@@ -59,12 +59,14 @@ class OverrideSource:
     """Publishes overrides at 50 Hz from a thread until stopped, like a safety FIS would."""
 
     def __init__(
-        self, session, k: float, capture_ns: int | None = None, t_r: float = 0.1, **fields
-    ) -> None:
+        self, session, k: float, capture_ns: int | None = None, t_r: float = 0.1,
+        clock_offset_ns: int = 0, **fields,
+    ) -> None:  # fmt: skip
         self._publisher = session.declare_publisher(keys.override(CELL))
         self.k = k
         self.capture_ns = capture_ns  # None: each override on a new measurement
         self.t_r = t_r
+        self.clock_offset_ns = clock_offset_ns  # added to its stamps: a clock that is off
         self.fields = fields  # source, mode, reason
         self.seq = 0
         self._stop = threading.Event()
@@ -74,8 +76,9 @@ class OverrideSource:
     def _run(self) -> None:
         while not self._stop.wait(0.02):
             self.seq += 1
-            message = override(self.seq, self.k, capture_ns=self.capture_ns, t_r=self.t_r,
-                               **self.fields)  # fmt: skip
+            stamp = time.time_ns() + self.clock_offset_ns
+            message = override(self.seq, self.k, stamp_ns=stamp, capture_ns=self.capture_ns,
+                               t_r=self.t_r, **self.fields)  # fmt: skip
             self._publisher.put(encode(message))
 
     def stop(self) -> None:
@@ -177,3 +180,26 @@ def test_a_rejected_override_that_lowered_k_explains_the_stop(isolated_session):
         publisher.put(encode(late))
         wait_for(lambda: states[-1].applied_k == 0.0, what="stopped on it")
         assert any("(stop: d <= S)" in note for note in runtime.status().notes)
+
+
+def test_a_replica_whose_clock_lags_still_stops_the_robot(bridge):
+    _, states, runtime = bridge
+    session = bridge[0]
+    going = OverrideSource(session, k=1.0, source="fis-a", mode="fis", reason="clear")
+    lagging = None
+    try:
+        wait_for(lambda: states and states[-1].applied_k == 1.0, what="full speed")
+        # fis-b's clock is 0.3 s behind, so the gate rejects its every override as stale;
+        # it says stop, and the robot stops all the same, naming it.
+        lagging = OverrideSource(session, k=0.0, source="fis-b", mode="fis",
+                                 reason="stop: d <= S", clock_offset_ns=-300_000_000)  # fmt: skip
+        wait_for(lambda: states[-1].applied_k == 0.0, what="stopped on the lagging replica")
+        assert runtime.counters.get("overrides_held") >= 1
+        wait_for(lambda: any("from fis-b (stop: d <= S; rejected as stale" in n
+                             for n in runtime.status().notes), what="the cause named")  # fmt: skip
+        lagging.stop()
+        wait_for(lambda: states[-1].applied_k == 1.0, what="full speed once it is quiet")
+    finally:
+        going.stop()
+        if lagging is not None:
+            lagging.stop()

@@ -114,3 +114,67 @@ def test_a_capture_stamped_after_its_override_does_not_lengthen_the_hold():
     assert _offer(arbiter, "fis", 1, t0, 1.0, t0 + 500 * MS, t0, 1.0, valid_s=0.05).accepted
     assert arbiter.k_override(1.049) == 1.0
     assert arbiter.k_override(1.051) == 0.0, "counted from the override's own stamp"
+
+
+def test_a_replica_whose_every_override_is_stale_still_holds_the_robot():
+    arbiter = _arbiter()
+    t0, now_s = 1_000 * MS, 1.0
+    assert _offer(arbiter, "fis-a", 1, t0, 1.0, t0, t0, now_s).accepted
+    # fis-b's clock is 150 ms behind: every override of its is stale, and it asks to stop.
+    verdict = _offer(arbiter, "fis-b", 1, t0 - 150 * MS, 0.0, t0 - 160 * MS, t0, now_s)
+    assert not verdict.accepted and verdict.reason.startswith("stale") and verdict.held
+    assert arbiter.k_override(now_s + 0.05) == 0.0
+    assert arbiter.source_in_force(now_s + 0.05) == "fis-b"
+    assert arbiter.hold_in_force(now_s + 0.05).startswith("stale")
+    assert arbiter.source_stamp_ns(now_s + 0.05) == t0 - 160 * MS
+    # For one watchdog timeout from its receipt; then fis-a's k is in force again.
+    t1 = t0 + 90 * MS
+    assert _offer(arbiter, "fis-a", 2, t1, 1.0, t1, t1, now_s + 0.09).accepted
+    assert arbiter.k_override(now_s + 0.099) == 0.0
+    assert arbiter.k_override(now_s + 0.11) == 1.0
+    assert arbiter.source_in_force(now_s + 0.11) == "fis-a"
+    assert arbiter.hold_in_force(now_s + 0.11) is None
+
+
+def test_a_hold_never_moves_the_robot_and_never_raises_k():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    # A stale override alone, asking for full speed: nothing is fresh, the robot stays.
+    assert _offer(arbiter, "fis-b", 1, t0 - 150 * MS, 1.0, t0, t0, 1.0).held
+    assert arbiter.k_watchdog(1.01) == 0.0 and arbiter.k_override(1.01) == 0.0
+    assert arbiter.source_in_force(1.01) is None
+    # With a fresh source at 0.3, the hold at 1.0 changes nothing.
+    assert _offer(arbiter, "fis-a", 1, t0, 0.3, t0, t0, 1.01).accepted
+    assert arbiter.k_override(1.02) == 0.3 and arbiter.source_in_force(1.02) == "fis-a"
+
+
+def test_a_hold_ends_with_its_sources_next_accepted_override():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis-a", 1, t0, 1.0, t0, t0, 1.0)
+    assert _offer(arbiter, "fis-b", 1, t0 - 150 * MS, 0.0, t0, t0, 1.0).held
+    t1 = t0 + 10 * MS
+    assert _offer(arbiter, "fis-b", 2, t1, 0.8, t1, t1, 1.01).accepted
+    assert arbiter.k_override(1.02) == 0.8 and arbiter.hold_in_force(1.02) is None
+
+
+def test_a_source_gone_quiet_still_holds_with_its_late_stop():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis-a", 1, t0, 1.0, t0, t0, 1.0)
+    _offer(arbiter, "fis-b", 1, t0, 1.0, t0, t0, 1.0)
+    t1 = t0 + 150 * MS
+    assert _offer(arbiter, "fis-a", 2, t1, 1.0, t1, t1, 1.15).accepted
+    # fis-b's watchdog has expired; its override made at t0 + 20 ms arrives 130 ms late.
+    verdict = _offer(arbiter, "fis-b", 2, t0 + 20 * MS, 0.0, t0 + 20 * MS, t1, 1.15)
+    assert verdict.held and not verdict.lowered
+    assert arbiter.k_override(1.16) == 0.0
+
+
+def test_a_malformed_override_holds_nothing():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis-a", 1, t0, 1.0, t0, t0, 1.0)
+    verdict = _offer(arbiter, "fis-b", 1, t0, float("nan"), t0, t0, 1.0)
+    assert not verdict.accepted and not verdict.held
+    assert arbiter.k_override(1.01) == 1.0
