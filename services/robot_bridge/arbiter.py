@@ -1,23 +1,25 @@
 """Which speed override is in force when one or more safety sources publish.
 
 Pure: times are passed in. Each source (a safety FIS instance) has its own gate (stale,
-future-dated, out-of-order and malformed overrides are rejected) and its own watchdog. The
-override in force is the minimum k of the sources that are fresh; when none is, k_watchdog is
-0 and the robot stops. Two rules keep errors on the safe side:
+future-dated, out-of-order and malformed overrides are rejected) and its own watchdog. A
+source *permits* motion while its watchdog is fresh, and *limits* k for as long as its last
+word is recent. The override in force is the minimum k of the sources that limit it; when
+no source is fresh, k_watchdog is 0 and the robot stops. The rules keep errors on the safe
+side:
 
 - a source's watchdog is fed at the time its override was *made* (receipt time minus the
   override's age), so an override that arrives already 90 ms old keeps the robot going only
   10 ms more, not a full timeout;
-- an override that is rejected but well formed and asks for *less* speed than its source's
-  current one still lowers that source's k (it does not feed the watchdog);
+- but its k limits for one watchdog timeout from *receipt*: a replica that lags by just
+  under the stale age, fresh for a few ms after each override, stops the robot between its
+  overrides as it does on them;
+- an override that is rejected but well formed holds its source's k at most at its k for one
+  watchdog timeout from receipt, lowering only (a later rejected one asking for more does
+  not raise it) until the source's next accepted override: a replica whose every override
+  is stale (a lagging clock) or out of order still stops the robot, and never moves it;
 - an override holds only while the measurement it was decided on is younger than the time
   its S allowed for (its T_R plus one control period): a safety FIS that keeps re-deciding
-  on an old measurement, or an override that is slow to arrive, stops its source at k = 0;
-- a source that is not fresh (never accepted, or its watchdog expired: a replica whose
-  clock is off, or which lags, so that every override it sends is stale) still holds k at
-  most at the k of its newest well-formed override for one watchdog timeout from receipt.
-  Such a hold only ever lowers k: it never makes the robot move, and the source's next
-  accepted override ends it.
+  on an old measurement, or an override that is slow to arrive, stops its source at k = 0.
 
 Watchdog times are monotonic seconds (a wall-clock step must not extend them); stamps are
 compared with the bridge's stamp clock (wall clock in realtime, simulation time in lockstep).
@@ -32,20 +34,8 @@ from services.robot_bridge.speed_governor import OverrideGate, Watchdog
 
 
 @dataclass
-class _Source:
-    watchdog: Watchdog
-    k: float = 0.0
-    fed_at: float = -math.inf
-    source_stamp_ns: int | None = None
-    measurement_expires_at: float = -math.inf  # monotonic: after it, k counts as 0
-
-    def k_at(self, now_s: float) -> float:
-        return self.k if now_s <= self.measurement_expires_at else 0.0
-
-
-@dataclass
 class _Hold:
-    """The k of a rejected override from a source that is not fresh, from its receipt."""
+    """The least k of a source's rejected overrides since its last accepted one."""
 
     k: float
     received_s: float
@@ -53,12 +43,25 @@ class _Hold:
     reason: str
 
 
+@dataclass
+class _Source:
+    watchdog: Watchdog
+    k: float = 0.0
+    fed_at: float = -math.inf  # when its last accepted override was made
+    received_at: float = -math.inf  # and received
+    source_stamp_ns: int | None = None
+    measurement_expires_at: float = -math.inf  # monotonic: after it, k counts as 0
+    hold: _Hold | None = None
+
+    def k_at(self, now_s: float) -> float:
+        return self.k if now_s <= self.measurement_expires_at else 0.0
+
+
 @dataclass(frozen=True)
 class Verdict:
     accepted: bool
     reason: str
-    lowered: bool = False  # a rejected override that lowered a fresh source's k
-    held: bool = False  # a rejected override from a source not fresh, held for a timeout
+    held: bool = False  # rejected, and its k is now what its source's hold keeps k under
 
 
 class OverrideArbiter:
@@ -78,24 +81,23 @@ class OverrideArbiter:
         measurement may still move the robot, the T_R its S assumed plus one control period.
         """
         accepted, reason = self._gate.accept(seq, stamp_ns, k, now_stamp_ns, source)
+        if not accepted and reason.startswith("malformed"):
+            return Verdict(False, reason)
         entry = self._sources.get(source)
-        if not accepted:
-            if reason.startswith("malformed"):
-                return Verdict(False, reason)
-            if entry is None or entry.watchdog.expired(now_s):
-                self._holds[source] = _Hold(k, now_s, source_stamp_ns, reason)
-                return Verdict(False, reason, held=True)
-            lowered = 0.0 <= k < entry.k
-            if lowered:
-                entry.k = k
-            return Verdict(False, reason, lowered)
-        self._holds.pop(source, None)
         if entry is None:
             entry = self._sources[source] = _Source(Watchdog(self._timeout_s))
+        if not accepted:
+            hold = entry.hold
+            if hold is not None and self._within_timeout(hold.received_s, now_s) and hold.k < k:
+                return Verdict(False, reason)
+            entry.hold = _Hold(k, now_s, source_stamp_ns, reason)
+            return Verdict(False, reason, held=True)
         made_at = now_s - max(0, now_stamp_ns - stamp_ns) / 1e9
         entry.watchdog.feed(made_at)
         entry.fed_at = max(entry.fed_at, made_at)
+        entry.received_at = now_s
         entry.k = k
+        entry.hold = None
         entry.source_stamp_ns = source_stamp_ns
         valid_ns = measurement_valid_s * 1e9 if math.isfinite(measurement_valid_s) else 0.0
         # A capture stamped after the override, or after now, is not trusted to be newer.
@@ -103,64 +105,74 @@ class OverrideArbiter:
         entry.measurement_expires_at = now_s + (capture_ns + valid_ns - now_stamp_ns) / 1e9
         return Verdict(True, reason)
 
-    def _fresh_by_name(self, now_s: float) -> dict[str, _Source]:
-        # A snapshot: the status thread reads while the control thread may add a source.
-        items = tuple(self._sources.items())
-        return {name: s for name, s in items if not s.watchdog.expired(now_s)}
+    def _within_timeout(self, since_s: float, now_s: float) -> bool:
+        return now_s - since_s <= self._timeout_s
+
+    def _snapshot(self) -> tuple[tuple[str, _Source], ...]:
+        # The status thread reads while the control thread may add a source.
+        return tuple(self._sources.items())
 
     def _fresh(self, now_s: float) -> list[_Source]:
-        return list(self._fresh_by_name(now_s).values())
+        return [s for _, s in self._snapshot() if not s.watchdog.expired(now_s)]
 
-    def _holding(self, now_s: float) -> dict[str, _Hold]:
-        items = tuple(self._holds.items())
-        return {name: h for name, h in items if now_s - h.received_s <= self._timeout_s}
-
-    def _limits(self, now_s: float) -> dict[str, tuple[float, float]]:
-        """Per source that limits k now: (its k, when it was fed or its hold received)."""
-        limits = {n: (s.k_at(now_s), s.fed_at) for n, s in self._fresh_by_name(now_s).items()}
-        for name, hold in self._holding(now_s).items():
-            limits[name] = (hold.k, hold.received_s)
+    def _limits(self, now_s: float) -> dict[str, tuple[float, float, bool]]:
+        """Per source that limits k now: (its k, when it last spoke, whether a hold)."""
+        limits = {}
+        for name, s in self._snapshot():
+            if not s.watchdog.expired(now_s) or self._within_timeout(s.received_at, now_s):
+                limits[name] = (s.k_at(now_s), s.received_at, False)
+            hold = s.hold
+            live = hold is not None and self._within_timeout(hold.received_s, now_s)
+            if live and (name not in limits or hold.k < limits[name][0]):
+                limits[name] = (hold.k, hold.received_s, True)
         return limits
 
     def k_watchdog(self, now_s: float) -> float:
         return 1.0 if self._fresh(now_s) else 0.0
 
     def k_override(self, now_s: float) -> float:
-        """The minimum k of the fresh sources (0 for one whose measurement has expired) and
-        of the holds; 0 when no source is fresh."""
+        """The minimum k of the sources that limit it (0 for one whose measurement has
+        expired); 0 when no source is fresh."""
         if not self._fresh(now_s):
             return 0.0
-        return min(k for k, _ in self._limits(now_s).values())
+        return min(k for k, _, _ in self._limits(now_s).values())
 
     def measurement_expired(self, now_s: float) -> bool:
-        """Whether a fresh source is held at 0 because its measurement is too old."""
-        return any(s.k > 0.0 and s.k_at(now_s) == 0.0 for s in self._fresh(now_s))
+        """Whether a source that limits k holds it at 0 because its measurement is too old
+        (False when no source is fresh: the watchdog stops the robot then)."""
+        limits = self._limits(now_s) if self._fresh(now_s) else {}
+        return any(
+            not held and k == 0.0 and self._sources[name].k > 0.0
+            for name, (k, _, held) in limits.items()
+        )
 
     def age_s(self, now_s: float) -> float | None:
         """Age of the newest accepted override (from when it was made), None before any."""
-        newest = max((s.fed_at for s in tuple(self._sources.values())), default=-math.inf)
+        newest = max((s.fed_at for _, s in self._snapshot()), default=-math.inf)
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
     def source_in_force(self, now_s: float) -> str | None:
-        """The source whose override is in force: of the fresh ones and the holds, the one
-        with the least k (of those, the one fed last); None when none is fresh."""
+        """The source whose override is in force: of those that limit k, the one with the
+        least k (of those, the one heard last); None when no source is fresh."""
         if not self._fresh(now_s):
             return None
         limits = self._limits(now_s)
         return min(limits, key=lambda n: (limits[n][0], -limits[n][1]))
 
     def hold_in_force(self, now_s: float) -> str | None:
-        """Why the source in force holds k, when a rejected override of its does: else None."""
-        hold = self._holding(now_s).get(self.source_in_force(now_s) or "")
-        return None if hold is None else hold.reason
+        """Why the override in force was rejected, when a rejected one holds k: else None."""
+        source = self.source_in_force(now_s)
+        if source is None or not self._limits(now_s)[source][2]:
+            return None
+        return self._sources[source].hold.reason
 
     def source_stamp_ns(self, now_s: float) -> int | None:
         """Capture stamp behind the override in force."""
         source = self.source_in_force(now_s)
         if source is None:
             return None
-        hold = self._holding(now_s).get(source)
-        return hold.source_stamp_ns if hold is not None else self._sources[source].source_stamp_ns
+        entry = self._sources[source]
+        return entry.hold.source_stamp_ns if self.hold_in_force(now_s) else entry.source_stamp_ns
 
     @property
     def sources(self) -> tuple[str, ...]:

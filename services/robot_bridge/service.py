@@ -23,7 +23,7 @@ from common.geometry import make_transform, rotation_from_rpy
 from common.messages import RobotState, SimClock, SpeedOverride
 from common.robot_model import RobotModel, sia5d
 from common.runtime import ServiceRuntime, ThrottledLog
-from services.robot_bridge.arbiter import OverrideArbiter, Verdict
+from services.robot_bridge.arbiter import OverrideArbiter
 from services.robot_bridge.controller import ControllerAdapter, SimulatedController
 from services.robot_bridge.settings import RobotBridgeSettings
 from services.robot_bridge.speed_governor import SpeedGovernor
@@ -63,9 +63,9 @@ class RobotBridge:
         )
         self._governor = SpeedGovernor(settings.stop_time_s, settings.rise_rate_per_s)
         self._k_override = 0.0
-        # Per source, the override its k comes from: the last accepted, or a rejected one
-        # that lowered it.
+        # Per source, its last accepted override, and the rejected one its hold keeps k under.
         self._source_overrides: dict[str, SpeedOverride] = {}
+        self._held_overrides: dict[str, SpeedOverride] = {}
         self._rejected = 0
         self._pending: list[SpeedOverride] = []
         self._newest_override_stamp = -1
@@ -156,16 +156,17 @@ class RobotBridge:
                 override.source_stamp_ns, now_ns, now_s,
                 measurement_valid_s=override.t_r + self._dt,
             )  # fmt: skip
-            if verdict.lowered or verdict.held:
-                self._source_overrides[override.source] = override  # its k is the source's now
             if not verdict.accepted:
                 self._rejected += 1
                 self._runtime.counters.add("overrides_rejected")
+                held = ""
                 if verdict.held:
+                    self._held_overrides[override.source] = override
                     self._runtime.counters.add("overrides_held")
+                    held = f" (k held at most {override.k:.2f} for a watchdog timeout)"
                 self._throttled.warning(
                     "rejected", "rejected override %d of %s: %s%s", override.seq,
-                    override.source, verdict.reason, _consequence(verdict, override.k),
+                    override.source, verdict.reason, held,
                 )  # fmt: skip
                 continue
             self._source_overrides[override.source] = override
@@ -220,10 +221,13 @@ class RobotBridge:
         self._was_moving = moving
 
     def _override_in_force(self) -> SpeedOverride | None:
-        return self._source_overrides.get(self._arbiter.source_in_force(self._now_s))
+        source = self._arbiter.source_in_force(self._now_s)
+        if self._arbiter.hold_in_force(self._now_s) is not None:
+            return self._held_overrides.get(source)
+        return self._source_overrides.get(source)
 
     def _stop_cause(self) -> str:
-        if not self._source_overrides:
+        if not self._source_overrides and not self._held_overrides:
             return "no override received yet (is the safety FIS running?)"
         in_force = self._override_in_force()
         if in_force is None:
@@ -321,11 +325,3 @@ class RobotBridge:
                            "source_stamp_ns": now_ns, "applied_k": 0.0}  # fmt: skip
                 self._last_state = self._last_state.model_copy(update=stopped)
                 self._state_pub.put(self._last_state)
-
-
-def _consequence(verdict: Verdict, k: float) -> str:
-    if verdict.lowered:
-        return " (it lowered k all the same)"
-    if verdict.held:
-        return f" (its source is not fresh: k is held at most {k:.2f} for a watchdog timeout)"
-    return ""

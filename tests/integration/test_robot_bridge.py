@@ -179,12 +179,12 @@ def test_a_rejected_override_that_lowered_k_explains_the_stop(isolated_session):
                         reason="stop: d <= S")  # fmt: skip
         publisher.put(encode(late))
         wait_for(lambda: states[-1].applied_k == 0.0, what="stopped on it")
-        assert any("(stop: d <= S)" in note for note in runtime.status().notes)
+        assert any("(stop: d <= S; rejected as out of order" in note
+                   for note in runtime.status().notes)  # fmt: skip
 
 
 def test_a_replica_whose_clock_lags_still_stops_the_robot(bridge):
-    _, states, runtime = bridge
-    session = bridge[0]
+    session, states, runtime = bridge
     going = OverrideSource(session, k=1.0, source="fis-a", mode="fis", reason="clear")
     lagging = None
     try:

@@ -1,3 +1,5 @@
+import pytest
+
 from services.robot_bridge.arbiter import OverrideArbiter
 
 MS = 1_000_000
@@ -48,11 +50,11 @@ def test_a_rejected_override_asking_for_less_speed_still_lowers_k():
     t0 = 1_000 * MS
     _offer(arbiter, "fis", 5, t0, 1.0, t0, t0, 1.0)
     verdict = _offer(arbiter, "fis", 4, t0 - MS, 0.2, t0, t0 + MS, 1.001)
-    assert not verdict.accepted and verdict.lowered
+    assert not verdict.accepted and verdict.held
     assert arbiter.k_override(1.002) == 0.2
     # ...but a rejected one asking for more never raises it.
     verdict = _offer(arbiter, "fis", 3, t0 - 2 * MS, 1.0, t0, t0 + MS, 1.002)
-    assert not verdict.accepted and not verdict.lowered
+    assert not verdict.accepted and not verdict.held
     assert arbiter.k_override(1.003) == 0.2
 
 
@@ -74,7 +76,7 @@ def test_malformed_never_lowers_or_feeds():
     t0 = 1_000 * MS
     _offer(arbiter, "fis", 1, t0, 0.8, t0, t0, 1.0)
     verdict = _offer(arbiter, "fis", 2, t0 + MS, float("nan"), t0, t0 + MS, 1.001)
-    assert not verdict.accepted and not verdict.lowered
+    assert not verdict.accepted and not verdict.held
     assert arbiter.k_override(1.002) == 0.8
 
 
@@ -167,7 +169,7 @@ def test_a_source_gone_quiet_still_holds_with_its_late_stop():
     assert _offer(arbiter, "fis-a", 2, t1, 1.0, t1, t1, 1.15).accepted
     # fis-b's watchdog has expired; its override made at t0 + 20 ms arrives 130 ms late.
     verdict = _offer(arbiter, "fis-b", 2, t0 + 20 * MS, 0.0, t0 + 20 * MS, t1, 1.15)
-    assert verdict.held and not verdict.lowered
+    assert verdict.held
     assert arbiter.k_override(1.16) == 0.0
 
 
@@ -178,3 +180,31 @@ def test_a_malformed_override_holds_nothing():
     verdict = _offer(arbiter, "fis-b", 1, t0, float("nan"), t0, t0, 1.0)
     assert not verdict.accepted and not verdict.held
     assert arbiter.k_override(1.01) == 1.0
+
+
+@pytest.mark.parametrize("lag_ms", [95, 99, 101, 300])
+def test_a_lagging_replica_stops_the_robot_between_its_overrides_too(lag_ms):
+    # Under the stale age (100 ms) its overrides are accepted, but fresh for only 100 - lag
+    # ms of each 20; over it they are rejected, and each one must renew the hold.
+    arbiter = _arbiter()
+    t0 = 10_000 * MS
+    in_force = []
+    for t_ms in range(0, 1000, 4):  # overrides every 20 ms, decisions every 8 ms
+        now_ns, now_s = t0 + t_ms * MS, (t0 + t_ms * MS) / 1e9
+        if t_ms % 20 == 0:
+            _offer(arbiter, "fis-a", t_ms, now_ns, 1.0, now_ns, now_ns, now_s)
+            lagged = now_ns - lag_ms * MS
+            _offer(arbiter, "fis-b", t_ms, lagged, 0.0, lagged, now_ns, now_s)
+        if t_ms % 8 == 0:
+            in_force.append(arbiter.k_override(now_s))
+    assert max(in_force) == 0.0
+
+
+def test_a_hold_only_ever_lowers():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis-a", 1, t0, 1.0, t0, t0, 1.0)
+    assert _offer(arbiter, "fis-b", 11, t0 - 150 * MS, 0.0, t0, t0, 1.0).held
+    # An older override of fis-b, delivered after it and asking for more, keeps the hold.
+    verdict = _offer(arbiter, "fis-b", 10, t0 - 160 * MS, 1.0, t0, t0 + MS, 1.001)
+    assert not verdict.held and arbiter.k_override(1.002) == 0.0
