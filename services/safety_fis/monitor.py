@@ -182,6 +182,9 @@ class SafetyMonitor:
         self._lost_since: float | None = None  # first capture that could not be that person
         self._near_in_hold: tuple[float, float] | None = None  # the newest seen in the hold
         self._last_lost_capture = -math.inf
+        # (capture, S's terms) of the last decision on a person in view: the S a predicted
+        # reach is judged by when perception has just lost the person it was predicted from.
+        self._recent_terms: tuple[float, SeparationTerms] | None = None
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -235,11 +238,13 @@ class SafetyMonitor:
         if lost is not None:
             self._note_sighting_in_hold(closest, robot, age)
             return _stop(lost, age)
-        if not closest.present:
-            return Decision(1.0, self.config.mode, "no person in view", None, None, age)
         try:
-            decision = self._separation_decision(closest, robot, age)
-            self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+            if closest.present:
+                decision = self._separation_decision(closest, robot, age)
+                self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+                self._recent_terms = (closest.capture_s, decision.terms)
+            else:
+                decision = Decision(1.0, self.config.mode, "no person in view", None, None, age)
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
             # The robot stops on this measurement: whoever it shows is a near sighting.
@@ -342,25 +347,44 @@ class SafetyMonitor:
         self, decision: Decision, robot: RobotStatus, prediction: ReachPrediction | None,
         now_s: float,
     ) -> Decision:  # fmt: skip
-        """The same decision, slower when a fresh prediction puts the hand in the robot's way."""
-        if (prediction is None or prediction.region < 0 or decision.terms is None
-                or robot.spheres_ahead is None or decision.k <= 0.0
-                or now_s - prediction.capture_s > self.config.prediction_timeout_s):  # fmt: skip
+        """The same decision, slower when a fresh prediction puts the hand in the robot's way
+        (also when perception sees nobody: the person the prediction is of was in view a
+        moment ago, so S is theirs then; with no such S, the robot stops)."""
+        if prediction is None or prediction.region < 0 or decision.k <= 0.0:
             return decision
+        stale = self._stale("region prediction", now_s - prediction.capture_s,
+                            self.config.prediction_timeout_s)  # fmt: skip
+        if stale is not None:
+            if now_s < prediction.capture_s:  # from the future: clocks out of step
+                raise ValueError(stale)
+            return decision
+        if robot.spheres_ahead is None:
+            raise ValueError("a region prediction without the robot's path to judge it by")
         volume = prediction.region_volume()
         if volume is None:
-            return decision
+            raise ValueError(f"predicted region {prediction.region} has no volume in this cell")
         spheres = np.asarray(robot.spheres_ahead, dtype=float)
         if spheres.ndim != 2 or spheres.shape[0] == 0 or spheres.shape[1] != 4:
             raise ValueError(f"robot path spheres of shape {spheres.shape}, not (N, 4)")
         gap = box_to_spheres_distance(*volume, spheres)
         if not math.isfinite(gap):
             raise ValueError(f"gap {gap} between the predicted region and the robot's path")
-        k_region = speed_override(gap, decision.terms.s, self.config.separation.nu)
+        terms = decision.terms or self._terms_since(prediction.capture_s)
+        reason = f"predicted reach into region {prediction.region} ({gap:.2f} m from the robot)"
+        if terms is None:
+            return replace(decision, k=0.0, reason=f"{reason}, nobody in view to judge it by")
+        k_region = speed_override(gap, terms.s, self.config.separation.nu)
         if k_region >= decision.k:
             return decision
-        reason = f"predicted reach into region {prediction.region} ({gap:.2f} m from the robot)"
-        return replace(decision, k=k_region, reason=reason)
+        return replace(decision, k=k_region, reason=reason, terms=terms)
+
+    def _terms_since(self, capture_s: float) -> SeparationTerms | None:
+        """S's terms of the last person in view, when seen no earlier than `capture_s` less
+        a prediction timeout."""
+        recent = self._recent_terms
+        if recent is None or recent[0] < capture_s - self.config.prediction_timeout_s:
+            return None
+        return recent[1]
 
     def _separation_decision(
         self, closest: ClosestMeasurement, robot: RobotStatus, age: float

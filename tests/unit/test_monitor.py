@@ -370,8 +370,9 @@ def test_a_predicted_reach_into_the_robots_path_slows_it_before_the_hand_arrives
     assert monitor.decide(closest, away, 10.0, ReachPrediction(9.98, 5)) == alone
     for ignored in (ReachPrediction(9.98, -1), ReachPrediction(9.5, 1)):  # none; stale
         assert monitor.decide(closest, robot, 10.0, ignored) == alone
-    no_path = RobotStatus(10.0, 0.3)
-    assert monitor.decide(closest, no_path, 10.0, reach).k == 1.0
+    no_path = RobotStatus(10.0, 0.3)  # a prediction it cannot judge: invalid input
+    unjudged = monitor.decide(closest, no_path, 10.0, reach)
+    assert unjudged.k == 0.0 and unjudged.mode == "fail_safe"
 
 
 def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_box():
@@ -386,4 +387,38 @@ def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_b
     under = (np.array([0.4, -0.05, 0.0]), np.array([0.5, 0.05, 0.35]))
     near = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7, under))
     assert near.k == 0.0 and near.reason.startswith("predicted reach into region 7")
-    assert monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7)) == alone
+    # A region of no known volume (a model of another cell sent without its boxes).
+    unknown = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7))
+    assert unknown.k == 0.0 and "region 7 has no volume" in unknown.reason
+
+
+def test_a_predicted_reach_counts_when_perception_has_just_lost_the_person():
+    monitor = SafetyMonitor()
+    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
+    seen = monitor.decide(_closest(distance=1.2, capture_s=9.9), robot, 10.0)
+    assert seen.k == 1.0
+    nobody = ClosestMeasurement(capture_s=9.98, present=False)
+    assert monitor.decide(nobody, robot, 10.0).k == 1.0, "no prediction: full speed"
+    # The reach predicted of the person seen 80 ms ago, into the robot's path: S is theirs.
+    reached = monitor.decide(nobody, robot, 10.0, ReachPrediction(9.95, 1))
+    assert reached.k == 0.0 and reached.reason.startswith("predicted reach into region 1")
+    assert reached.terms == seen.terms
+    # Far from the robot's path, the prediction changes nothing.
+    away = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    assert monitor.decide(nobody, away, 10.0, ReachPrediction(9.95, 1)).k == 1.0
+
+
+def test_a_predicted_reach_with_nobody_seen_lately_stops_the_robot():
+    monitor = SafetyMonitor()
+    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    nobody = ClosestMeasurement(capture_s=9.98, present=False)
+    decision = monitor.decide(nobody, robot, 10.0, ReachPrediction(9.95, 1))
+    assert decision.k == 0.0 and "nobody in view to judge it by" in decision.reason
+
+
+def test_a_prediction_from_the_future_stops_the_robot():
+    monitor = SafetyMonitor()
+    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    decision = monitor.decide(_closest(distance=1.2), robot, 10.0, ReachPrediction(10.2, 1))
+    assert decision.k == 0.0 and decision.mode == "fail_safe"
+    assert "region prediction stamped 0.200 s in the future" in decision.reason
