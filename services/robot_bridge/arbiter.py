@@ -69,7 +69,6 @@ class OverrideArbiter:
         self._timeout_s = watchdog_timeout_s
         self._gate = OverrideGate(max_age_ns=max_age_ns)
         self._sources: dict[str, _Source] = {}
-        self._holds: dict[str, _Hold] = {}
 
     def offer(
         self, source: str, seq: int, stamp_ns: int, k: float, source_stamp_ns: int,
@@ -164,7 +163,8 @@ class OverrideArbiter:
         source = self.source_in_force(now_s)
         if source is None or not self._limits(now_s)[source][2]:
             return None
-        return self._sources[source].hold.reason
+        hold = self._sources[source].hold  # read once: the control thread may end it
+        return None if hold is None else hold.reason
 
     def source_stamp_ns(self, now_s: float) -> int | None:
         """Capture stamp behind the override in force."""
@@ -172,7 +172,9 @@ class OverrideArbiter:
         if source is None:
             return None
         entry = self._sources[source]
-        return entry.hold.source_stamp_ns if self.hold_in_force(now_s) else entry.source_stamp_ns
+        hold = entry.hold
+        held = hold is not None and self.hold_in_force(now_s) is not None
+        return hold.source_stamp_ns if held else entry.source_stamp_ns
 
     @property
     def sources(self) -> tuple[str, ...]:
