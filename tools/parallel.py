@@ -3,7 +3,8 @@
 Ctrl-C in a terminal interrupts the whole foreground process group. The workers ignore it,
 so the caller alone gets a KeyboardInterrupt (no traceback per worker), and leaving the
 generator, as that exception does, terminates the workers rather than letting them run the
-rest of the work.
+rest of the work. A worker that dies (killed, out of memory) raises BrokenProcessPool in the
+caller, as an exception in a worker raises that exception.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import multiprocessing
 import signal
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from typing import TypeVar
 
 Item = TypeVar("Item")
@@ -29,5 +31,15 @@ def ordered_map(
     if jobs <= 1 or len(items) <= 1:
         yield from map(function, items)
         return
-    with multiprocessing.Pool(jobs, initializer=_ignore_interrupt) as pool:
-        yield from pool.imap(function, items)
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupt)
+    try:
+        yield from pool.map(function, items)
+    except BaseException:
+        # Ctrl-C, an error, or the caller leaving early: the work left is not done.
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in set(multiprocessing.active_children()) - before:
+            worker.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True)

@@ -13,10 +13,10 @@ side:
 - but its k limits for one watchdog timeout from *receipt*: a replica that lags by just
   under the stale age, fresh for a few ms after each override, stops the robot between its
   overrides as it does on them;
-- an override that is rejected but well formed holds its source's k at most at its k for one
-  watchdog timeout from receipt, lowering only (a later rejected one asking for more does
-  not raise it) until the source's next accepted override: a replica whose every override
-  is stale (a lagging clock) or out of order still stops the robot, and never moves it;
+- an override that is rejected but well formed limits its source's k to its k for one
+  watchdog timeout from receipt too, until the source's next accepted override: a replica
+  whose every override is stale (a lagging clock) or out of order still stops the robot,
+  and never moves it (a later rejected one asking for more does not lift the limit);
 - an override holds only while the measurement it was decided on is younger than the time
   its S allowed for (its T_R plus one control period): a safety FIS that keeps re-deciding
   on an old measurement, or an override that is slow to arrive, stops its source at k = 0.
@@ -33,14 +33,24 @@ from dataclasses import dataclass
 from services.robot_bridge.speed_governor import OverrideGate, Watchdog
 
 
-@dataclass
-class _Hold:
-    """The least k of a source's rejected overrides since its last accepted one."""
+@dataclass(frozen=True)
+class Rejection:
+    """A rejected, well-formed override: it limits its source's k for a watchdog timeout
+    from receipt, until the source's next accepted override."""
 
     k: float
     received_s: float
     source_stamp_ns: int
     reason: str
+    override: object = None  # the caller's message, to explain a stop with
+
+
+@dataclass(frozen=True)
+class InForce:
+    """The source whose override is in force, and the rejection that sets it, if one does."""
+
+    source: str
+    rejection: Rejection | None
 
 
 @dataclass
@@ -51,7 +61,7 @@ class _Source:
     received_at: float = -math.inf  # and received
     source_stamp_ns: int | None = None
     measurement_expires_at: float = -math.inf  # monotonic: after it, k counts as 0
-    hold: _Hold | None = None
+    rejections: tuple[Rejection, ...] = ()  # since the last accepted override
 
     def k_at(self, now_s: float) -> float:
         return self.k if now_s <= self.measurement_expires_at else 0.0
@@ -61,7 +71,7 @@ class _Source:
 class Verdict:
     accepted: bool
     reason: str
-    held: bool = False  # rejected, and its k is now what its source's hold keeps k under
+    held: bool = False  # rejected, and limiting its source's k for a watchdog timeout
 
 
 class OverrideArbiter:
@@ -73,11 +83,13 @@ class OverrideArbiter:
     def offer(
         self, source: str, seq: int, stamp_ns: int, k: float, source_stamp_ns: int,
         now_stamp_ns: int, now_s: float, *, measurement_valid_s: float,
+        override: object = None,
     ) -> Verdict:  # fmt: skip
         """Pass one override through the gate; `now_s` is the monotonic time of receipt.
 
         `measurement_valid_s`: how long after `source_stamp_ns` (its capture) the override's
         measurement may still move the robot, the T_R its S assumed plus one control period.
+        `override`: the message itself, kept with a rejection that limits k (see `in_force`).
         """
         accepted, reason = self._gate.accept(seq, stamp_ns, k, now_stamp_ns, source)
         if not accepted and reason.startswith("malformed"):
@@ -86,17 +98,17 @@ class OverrideArbiter:
         if entry is None:
             entry = self._sources[source] = _Source(Watchdog(self._timeout_s))
         if not accepted:
-            hold = entry.hold
-            if hold is not None and self._within_timeout(hold.received_s, now_s) and hold.k < k:
-                return Verdict(False, reason)
-            entry.hold = _Hold(k, now_s, source_stamp_ns, reason)
+            # This one, newer and no higher, outlasts those asking for as much or more.
+            live = tuple(r for r in entry.rejections
+                         if self._within_timeout(r.received_s, now_s) and r.k < k)  # fmt: skip
+            entry.rejections = (*live, Rejection(k, now_s, source_stamp_ns, reason, override))
             return Verdict(False, reason, held=True)
         made_at = now_s - max(0, now_stamp_ns - stamp_ns) / 1e9
         entry.watchdog.feed(made_at)
         entry.fed_at = max(entry.fed_at, made_at)
         entry.received_at = now_s
         entry.k = k
-        entry.hold = None
+        entry.rejections = ()
         entry.source_stamp_ns = source_stamp_ns
         valid_ns = measurement_valid_s * 1e9 if math.isfinite(measurement_valid_s) else 0.0
         # A capture stamped after the override, or after now, is not trusted to be newer.
@@ -114,16 +126,17 @@ class OverrideArbiter:
     def _fresh(self, now_s: float) -> list[_Source]:
         return [s for _, s in self._snapshot() if not s.watchdog.expired(now_s)]
 
-    def _limits(self, now_s: float) -> dict[str, tuple[float, float, bool]]:
-        """Per source that limits k now: (its k, when it last spoke, whether a hold)."""
+    def _limits(self, now_s: float) -> dict[str, tuple[float, float, Rejection | None]]:
+        """Per source that limits k now: (its k, when it was heard, the rejection that sets
+        it or None for its accepted override)."""
         limits = {}
         for name, s in self._snapshot():
+            candidates = [(r.k, r.received_s, r) for r in s.rejections
+                          if self._within_timeout(r.received_s, now_s)]  # fmt: skip
             if not s.watchdog.expired(now_s) or self._within_timeout(s.received_at, now_s):
-                limits[name] = (s.k_at(now_s), s.received_at, False)
-            hold = s.hold
-            live = hold is not None and self._within_timeout(hold.received_s, now_s)
-            if live and (name not in limits or hold.k < limits[name][0]):
-                limits[name] = (hold.k, hold.received_s, True)
+                candidates.append((s.k_at(now_s), s.received_at, None))
+            if candidates:
+                limits[name] = min(candidates, key=lambda c: (c[0], -c[1]))
         return limits
 
     def k_watchdog(self, now_s: float) -> float:
@@ -141,8 +154,8 @@ class OverrideArbiter:
         (False when no source is fresh: the watchdog stops the robot then)."""
         limits = self._limits(now_s) if self._fresh(now_s) else {}
         return any(
-            not held and k == 0.0 and self._sources[name].k > 0.0
-            for name, (k, _, held) in limits.items()
+            rejection is None and k == 0.0 and self._sources[name].k > 0.0
+            for name, (k, _, rejection) in limits.items()
         )
 
     def age_s(self, now_s: float) -> float | None:
@@ -150,31 +163,23 @@ class OverrideArbiter:
         newest = max((s.fed_at for _, s in self._snapshot()), default=-math.inf)
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
-    def source_in_force(self, now_s: float) -> str | None:
+    def in_force(self, now_s: float) -> InForce | None:
         """The source whose override is in force: of those that limit k, the one with the
         least k (of those, the one heard last); None when no source is fresh."""
         if not self._fresh(now_s):
             return None
         limits = self._limits(now_s)
-        return min(limits, key=lambda n: (limits[n][0], -limits[n][1]))
-
-    def hold_in_force(self, now_s: float) -> str | None:
-        """Why the override in force was rejected, when a rejected one holds k: else None."""
-        source = self.source_in_force(now_s)
-        if source is None or not self._limits(now_s)[source][2]:
-            return None
-        hold = self._sources[source].hold  # read once: the control thread may end it
-        return None if hold is None else hold.reason
+        source = min(limits, key=lambda n: (limits[n][0], -limits[n][1]))
+        return InForce(source, limits[source][2])
 
     def source_stamp_ns(self, now_s: float) -> int | None:
         """Capture stamp behind the override in force."""
-        source = self.source_in_force(now_s)
-        if source is None:
+        in_force = self.in_force(now_s)
+        if in_force is None:
             return None
-        entry = self._sources[source]
-        hold = entry.hold
-        held = hold is not None and self.hold_in_force(now_s) is not None
-        return hold.source_stamp_ns if held else entry.source_stamp_ns
+        if in_force.rejection is not None:
+            return in_force.rejection.source_stamp_ns
+        return self._sources[in_force.source].source_stamp_ns
 
     @property
     def sources(self) -> tuple[str, ...]:

@@ -63,9 +63,9 @@ class RobotBridge:
         )
         self._governor = SpeedGovernor(settings.stop_time_s, settings.rise_rate_per_s)
         self._k_override = 0.0
-        # Per source, its last accepted override, and the rejected one its hold keeps k under.
+        # Per source, its last accepted override (the arbiter keeps rejected ones that limit).
         self._source_overrides: dict[str, SpeedOverride] = {}
-        self._held_overrides: dict[str, SpeedOverride] = {}
+        self._heard = False
         self._rejected = 0
         self._pending: list[SpeedOverride] = []
         self._newest_override_stamp = -1
@@ -154,14 +154,14 @@ class RobotBridge:
             verdict = self._arbiter.offer(
                 override.source, override.seq, override.stamp_ns, override.k,
                 override.source_stamp_ns, now_ns, now_s,
-                measurement_valid_s=override.t_r + self._dt,
+                measurement_valid_s=override.t_r + self._dt, override=override,
             )  # fmt: skip
+            self._heard = True
             if not verdict.accepted:
                 self._rejected += 1
                 self._runtime.counters.add("overrides_rejected")
                 held = ""
                 if verdict.held:
-                    self._held_overrides[override.source] = override
                     self._runtime.counters.add("overrides_held")
                     held = f" (k held at most {override.k:.2f} for a watchdog timeout)"
                 self._throttled.warning(
@@ -173,13 +173,14 @@ class RobotBridge:
 
     def _record_latency(self, state: RobotState) -> None:
         """Capture to applied, once per capture: repeats of a decision on the same
-        measurement (heartbeats) and fail-safe stops (stamped when made) are not latency."""
+        measurement (heartbeats), fail-safe stops (stamped when made) and rejected overrides
+        holding k are not latency."""
         source_ns = state.override_source_stamp_ns
         if source_ns is None or source_ns == self._last_applied_source_ns:
             return
         self._last_applied_source_ns = source_ns
-        in_force = self._override_in_force()
-        if in_force is not None and in_force.mode != "fail_safe":
+        in_force, rejected_as = self._override_in_force(self._now_s)
+        if in_force is not None and in_force.mode != "fail_safe" and rejected_as is None:
             self._latencies_ms.append((state.stamp_ns - source_ns) / 1e6)
             del self._latencies_ms[:-2048]
 
@@ -220,25 +221,28 @@ class RobotBridge:
                 log.info("robot stopped: %s", self._stop_cause())
         self._was_moving = moving
 
-    def _override_in_force(self) -> SpeedOverride | None:
-        source = self._arbiter.source_in_force(self._now_s)
-        if self._arbiter.hold_in_force(self._now_s) is not None:
-            return self._held_overrides.get(source)
-        return self._source_overrides.get(source)
+    def _override_in_force(self, now_s: float) -> tuple[SpeedOverride | None, str | None]:
+        """The override in force, and why it was rejected when a rejected one limits k."""
+        in_force = self._arbiter.in_force(now_s)
+        if in_force is None:
+            return None, None
+        if in_force.rejection is not None:
+            return in_force.rejection.override, in_force.rejection.reason
+        return self._source_overrides.get(in_force.source), None
 
     def _stop_cause(self) -> str:
-        if not self._source_overrides and not self._held_overrides:
+        if not self._heard:
             return "no override received yet (is the safety FIS running?)"
-        in_force = self._override_in_force()
+        now_s = self._now_s  # once: the control thread moves it on
+        in_force, rejected_as = self._override_in_force(now_s)
         if in_force is None:
             return f"watchdog: no valid override for {self._settings.watchdog_timeout_s} s"
-        if self._arbiter.measurement_expired(self._now_s):
+        if self._arbiter.measurement_expired(now_s):
             return "the override in force rests on a measurement older than its T_R"
         reason = in_force.reason or "no reason"
-        held = self._arbiter.hold_in_force(self._now_s)
-        if held is not None:
-            reason = f"{reason}; rejected as {held}, so held for one watchdog timeout"
-        return f"override k = {self._k_override:.2f} from {in_force.source} ({reason})"
+        if rejected_as is not None:
+            reason = f"{reason}; rejected as {rejected_as}, so held for one watchdog timeout"
+        return f"override k = {in_force.k:.2f} from {in_force.source} ({reason})"
 
     # -- status -------------------------------------------------------------------------------
 

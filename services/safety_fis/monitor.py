@@ -248,7 +248,7 @@ class SafetyMonitor:
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
             # The robot stops on this measurement: whoever it shows is a near sighting.
-            if math.isfinite(closest.distance_m):
+            if closest.present and math.isfinite(closest.distance_m):
                 self._near = (closest.capture_s, float(closest.distance_m))
             return _stop(f"invalid input: {error}", age)
 
@@ -355,7 +355,7 @@ class SafetyMonitor:
         stale = self._stale("region prediction", now_s - prediction.capture_s,
                             self.config.prediction_timeout_s)  # fmt: skip
         if stale is not None:
-            if now_s < prediction.capture_s:  # from the future: clocks out of step
+            if not now_s - prediction.capture_s > 0:  # from the future (clocks), or NaN
                 raise ValueError(stale)
             return decision
         if robot.spheres_ahead is None:

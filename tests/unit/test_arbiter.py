@@ -1,6 +1,6 @@
 import pytest
 
-from services.robot_bridge.arbiter import OverrideArbiter
+from services.robot_bridge.arbiter import InForce, OverrideArbiter
 
 MS = 1_000_000
 
@@ -54,7 +54,7 @@ def test_a_rejected_override_asking_for_less_speed_still_lowers_k():
     assert arbiter.k_override(1.002) == 0.2
     # ...but a rejected one asking for more never raises it.
     verdict = _offer(arbiter, "fis", 3, t0 - 2 * MS, 1.0, t0, t0 + MS, 1.002)
-    assert not verdict.accepted and not verdict.held
+    assert not verdict.accepted
     assert arbiter.k_override(1.003) == 0.2
 
 
@@ -105,8 +105,8 @@ def test_the_source_stamp_is_that_of_the_override_in_force():
     _offer(arbiter, "fis-a", 1, t0, 0.3, t0 - 40 * MS, t0, 1.0)
     _offer(arbiter, "fis-b", 1, t0 + MS, 0.9, t0 - 10 * MS, t0 + MS, 1.001)
     assert arbiter.source_stamp_ns(1.002) == t0 - 40 * MS  # fis-a's k = 0.3 is in force
-    assert arbiter.source_in_force(1.002) == "fis-a"
-    assert arbiter.source_in_force(1.2) is None  # both watchdogs expired
+    assert arbiter.in_force(1.002).source == "fis-a"
+    assert arbiter.in_force(1.2) is None  # both watchdogs expired
 
 
 def test_a_capture_stamped_after_its_override_does_not_lengthen_the_hold():
@@ -126,16 +126,15 @@ def test_a_replica_whose_every_override_is_stale_still_holds_the_robot():
     verdict = _offer(arbiter, "fis-b", 1, t0 - 150 * MS, 0.0, t0 - 160 * MS, t0, now_s)
     assert not verdict.accepted and verdict.reason.startswith("stale") and verdict.held
     assert arbiter.k_override(now_s + 0.05) == 0.0
-    assert arbiter.source_in_force(now_s + 0.05) == "fis-b"
-    assert arbiter.hold_in_force(now_s + 0.05).startswith("stale")
+    in_force = arbiter.in_force(now_s + 0.05)
+    assert in_force.source == "fis-b" and in_force.rejection.reason.startswith("stale")
     assert arbiter.source_stamp_ns(now_s + 0.05) == t0 - 160 * MS
     # For one watchdog timeout from its receipt; then fis-a's k is in force again.
     t1 = t0 + 90 * MS
     assert _offer(arbiter, "fis-a", 2, t1, 1.0, t1, t1, now_s + 0.09).accepted
     assert arbiter.k_override(now_s + 0.099) == 0.0
     assert arbiter.k_override(now_s + 0.11) == 1.0
-    assert arbiter.source_in_force(now_s + 0.11) == "fis-a"
-    assert arbiter.hold_in_force(now_s + 0.11) is None
+    assert arbiter.in_force(now_s + 0.11) == InForce("fis-a", None)
 
 
 def test_a_hold_never_moves_the_robot_and_never_raises_k():
@@ -144,10 +143,10 @@ def test_a_hold_never_moves_the_robot_and_never_raises_k():
     # A stale override alone, asking for full speed: nothing is fresh, the robot stays.
     assert _offer(arbiter, "fis-b", 1, t0 - 150 * MS, 1.0, t0, t0, 1.0).held
     assert arbiter.k_watchdog(1.01) == 0.0 and arbiter.k_override(1.01) == 0.0
-    assert arbiter.source_in_force(1.01) is None
+    assert arbiter.in_force(1.01) is None
     # With a fresh source at 0.3, the hold at 1.0 changes nothing.
     assert _offer(arbiter, "fis-a", 1, t0, 0.3, t0, t0, 1.01).accepted
-    assert arbiter.k_override(1.02) == 0.3 and arbiter.source_in_force(1.02) == "fis-a"
+    assert arbiter.k_override(1.02) == 0.3 and arbiter.in_force(1.02).source == "fis-a"
 
 
 def test_a_hold_ends_with_its_sources_next_accepted_override():
@@ -157,7 +156,7 @@ def test_a_hold_ends_with_its_sources_next_accepted_override():
     assert _offer(arbiter, "fis-b", 1, t0 - 150 * MS, 0.0, t0, t0, 1.0).held
     t1 = t0 + 10 * MS
     assert _offer(arbiter, "fis-b", 2, t1, 0.8, t1, t1, 1.01).accepted
-    assert arbiter.k_override(1.02) == 0.8 and arbiter.hold_in_force(1.02) is None
+    assert arbiter.k_override(1.02) == 0.8 and arbiter.in_force(1.02) == InForce("fis-b", None)
 
 
 def test_a_source_gone_quiet_still_holds_with_its_late_stop():
@@ -200,11 +199,19 @@ def test_a_lagging_replica_stops_the_robot_between_its_overrides_too(lag_ms):
     assert max(in_force) == 0.0
 
 
-def test_a_hold_only_ever_lowers():
+def test_a_rejection_asking_for_more_neither_lifts_the_limit_nor_goes_unheard():
     arbiter = _arbiter()
     t0 = 1_000 * MS
-    _offer(arbiter, "fis-a", 1, t0, 1.0, t0, t0, 1.0)
-    assert _offer(arbiter, "fis-b", 11, t0 - 150 * MS, 0.0, t0, t0, 1.0).held
-    # An older override of fis-b, delivered after it and asking for more, keeps the hold.
-    verdict = _offer(arbiter, "fis-b", 10, t0 - 160 * MS, 1.0, t0, t0 + MS, 1.001)
-    assert not verdict.held and arbiter.k_override(1.002) == 0.0
+    # fis-b, 120 ms behind, says 0 once and then 0.5 every 20 ms; fis-a is fresh at 1.
+    in_force = {}
+    for t_ms in range(0, 200, 4):
+        now_ns, now_s = t0 + t_ms * MS, (t0 + t_ms * MS) / 1e9
+        if t_ms % 20 == 0:
+            _offer(arbiter, "fis-a", t_ms, now_ns, 1.0, now_ns, now_ns, now_s)
+            lagged = now_ns - 120 * MS
+            verdict = _offer(arbiter, "fis-b", t_ms, lagged, 0.0 if t_ms == 0 else 0.5,
+                             lagged, now_ns, now_s)  # fmt: skip
+            assert verdict.held
+        in_force[t_ms] = arbiter.k_override(now_s)
+    assert all(k == 0.0 for t, k in in_force.items() if t <= 96)
+    assert all(k == 0.5 for t, k in in_force.items() if t >= 104)

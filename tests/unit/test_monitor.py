@@ -1,6 +1,7 @@
 """The safety decision: fail-safe on missing, stale or invalid input; S and k otherwise."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -422,3 +423,14 @@ def test_a_prediction_from_the_future_stops_the_robot():
     decision = monitor.decide(_closest(distance=1.2), robot, 10.0, ReachPrediction(10.2, 1))
     assert decision.k == 0.0 and decision.mode == "fail_safe"
     assert "region prediction stamped 0.200 s in the future" in decision.reason
+
+
+def test_a_bad_prediction_with_nobody_in_view_stops_for_that_decision_only():
+    monitor = SafetyMonitor()
+    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    # Sensor fusion sends a distance of 0 when nobody is there: no sighting to hold on.
+    nobody = ClosestMeasurement(capture_s=9.98, present=False, distance_m=0.0)
+    assert monitor.decide(nobody, robot, 10.0, ReachPrediction(10.2, 1)).k == 0.0
+    later = ClosestMeasurement(capture_s=10.01, present=False, distance_m=0.0)
+    assert monitor.decide(later, replace(robot, stamp_s=10.03), 10.03).k == 1.0
+    assert monitor.decide(nobody, robot, 10.0, ReachPrediction(math.nan, 1)).k == 0.0

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import signal
+from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
@@ -28,3 +30,15 @@ def test_a_worker_error_reaches_the_caller():
 
 def _reciprocal(value: int) -> float:
     return 1 / value
+
+
+def _killed_at_two(value: int) -> int:
+    if value == 2:
+        os.kill(os.getpid(), signal.SIGKILL)  # as the out-of-memory killer would
+    return value
+
+
+@pytest.mark.timeout(60)
+def test_a_worker_that_dies_fails_the_map_rather_than_hang_it():
+    with pytest.raises(BrokenProcessPool):
+        list(ordered_map(_killed_at_two, [0, 1, 2, 3], 2))
