@@ -242,7 +242,7 @@ class SafetyMonitor:
             if closest.present:
                 decision = self._separation_decision(closest, robot, age)
                 self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
-                self._recent_terms = (closest.capture_s, decision.terms)
+                self._note_terms(closest.capture_s, decision.terms)
             else:
                 decision = Decision(1.0, self.config.mode, "no person in view", None, None, age)
             return self._with_prediction(decision, robot, prediction, now_s)
@@ -377,6 +377,16 @@ class SafetyMonitor:
         if k_region >= decision.k:
             return decision
         return replace(decision, k=k_region, reason=reason, terms=terms)
+
+    def _note_terms(self, capture_s: float, terms: SeparationTerms) -> None:
+        """Keep S's terms of the newest capture; of one capture (replicas), the largest S."""
+        recent = self._recent_terms
+        if (
+            recent is None
+            or capture_s > recent[0]
+            or (capture_s == recent[0] and terms.s > recent[1].s)
+        ):
+            self._recent_terms = (capture_s, terms)
 
     def _terms_since(self, capture_s: float) -> SeparationTerms | None:
         """S's terms of the last person in view, when seen no earlier than `capture_s` less

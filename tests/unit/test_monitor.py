@@ -434,3 +434,18 @@ def test_a_bad_prediction_with_nobody_in_view_stops_for_that_decision_only():
     later = ClosestMeasurement(capture_s=10.01, present=False, distance_m=0.0)
     assert monitor.decide(later, replace(robot, stamp_s=10.03), 10.03).k == 1.0
     assert monitor.decide(nobody, robot, 10.0, ReachPrediction(math.nan, 1)).k == 0.0
+
+
+def test_a_reach_seen_by_replicas_is_judged_by_the_largest_s_of_their_last_capture():
+    monitor = SafetyMonitor()
+    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.98, 0.05]]))
+    # Both far enough for full speed (no near sighting to hold on), the second one slower.
+    fast = _closest(distance=3.0, v_h=(-1.5, 0, 0), capture_s=9.9)
+    slow = _closest(distance=3.0, capture_s=9.9)
+    (decided, _), alone = monitor.decide_least([fast, slow], robot, 10.0), SafetyMonitor()
+    assert decided.k == 1.0
+    largest, smaller = (alone.decide(m, robot, 10.0).terms for m in (fast, slow))
+    assert largest.s > smaller.s
+    nobody = ClosestMeasurement(capture_s=9.98, present=False)
+    reached = monitor.decide(nobody, robot, 10.0, ReachPrediction(9.95, 1))
+    assert reached.k < 1.0 and reached.terms == largest
