@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -31,6 +34,21 @@ def wait_for(condition: Callable[[], object], timeout_s: float = 10.0, what: str
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what or condition}")
         time.sleep(0.01)
+
+
+def interrupt_when(
+    process: subprocess.Popen, ready: Callable[[], object], timeout_s: float, what: str
+) -> tuple:
+    """Once `ready`, Ctrl-C as a terminal sends it (to the process's whole group, which it
+    leads); its output. The group is killed if it is still there when this ends."""
+    try:
+        wait_for(ready, timeout_s, what)
+        os.killpg(process.pid, signal.SIGINT)
+        return process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
 
 
 @pytest.fixture

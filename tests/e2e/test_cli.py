@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -13,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from launcher.supervisor import free_port
-from tests.conftest import REPO, wait_for
+from tests.conftest import REPO, interrupt_when
 
 pytestmark = pytest.mark.e2e
 MODULES = ("services.router", "services.robot_bridge", "services.workcell_sim",
@@ -209,15 +208,10 @@ def test_scenarios_stopped_with_ctrl_c_keep_their_journal_and_print_no_traceback
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
     )  # fmt: skip
-    try:
-        wait_for(lambda: journal.exists() and journal.read_text().count("\n") >= 1, 120,
-                 "a journaled run")  # fmt: skip
-        os.killpg(process.pid, signal.SIGINT)
-        _, stderr = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
+    _, stderr = interrupt_when(
+        process, lambda: journal.exists() and journal.read_text().count("\n") >= 1, 120,
+        "a journaled run",
+    )  # fmt: skip
     assert process.returncode == 130, stderr
     assert "Traceback" not in stderr
     lines = journal.read_text().splitlines()

@@ -13,7 +13,7 @@ import pytest
 from common import keys
 from launcher.demo import observer_session, start_cell
 from launcher.supervisor import implemented_services
-from tests.conftest import REPO, wait_for
+from tests.conftest import REPO, interrupt_when, wait_for
 
 pytestmark = pytest.mark.e2e
 
@@ -58,17 +58,12 @@ def _long_demo(out) -> subprocess.Popen:
 def test_demo_runs_writes_its_summary_and_stops_on_ctrl_c(tmp_path):
     out = tmp_path / "demo"
     demo = _long_demo(out)
-    try:
-        logs = [out / "logs" / f"{s}.log" for s in implemented_services()]
-        # Until a process has its handlers (its first ~0.1 s) a signal simply kills it.
-        wait_for(lambda: all(p.exists() and "up on cell" in p.read_text() for p in logs), 60,
-                 "services up")  # fmt: skip
-        # Ctrl-C in a terminal reaches the whole foreground process group.
-        os.killpg(demo.pid, signal.SIGINT)
-        output, _ = demo.communicate(timeout=60)
-    finally:
-        if demo.poll() is None:
-            os.killpg(demo.pid, signal.SIGKILL)
+    logs = [out / "logs" / f"{s}.log" for s in implemented_services()]
+    # Until a process has its handlers (its first ~0.1 s) a signal simply kills it.
+    output, _ = interrupt_when(
+        demo, lambda: all(p.exists() and "up on cell" in p.read_text() for p in logs), 60,
+        "services up",
+    )  # fmt: skip
     text = output.decode(errors="replace")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True
@@ -102,14 +97,9 @@ def test_short_demo_end_to_end(tmp_path):
 def test_ctrl_c_while_the_cell_starts_stops_it_without_the_simulator(tmp_path):
     out = tmp_path / "demo"
     demo = _long_demo(out)
-    try:
-        # The simulator waits for sensor fusion, which takes seconds to load its libraries.
-        wait_for(lambda: (out / "logs" / "sensor_fusion.log").exists(), 60, "fusion starting")
-        os.killpg(demo.pid, signal.SIGINT)
-        demo.communicate(timeout=60)
-    finally:
-        if demo.poll() is None:
-            os.killpg(demo.pid, signal.SIGKILL)
+    # The simulator waits for sensor fusion, which takes seconds to load its libraries.
+    interrupt_when(demo, lambda: (out / "logs" / "sensor_fusion.log").exists(), 60,
+                   "fusion starting")  # fmt: skip
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and demo.returncode == 1
     assert not (out / "logs" / "workcell_sim.log").exists()
