@@ -33,11 +33,15 @@ def ordered_map(
         return
     before = set(multiprocessing.active_children())
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupt)
+    # Submitted rather than mapped: Executor.map cancels the futures left when its iterator
+    # closes, and on Python 3.11 the pool's own thread then raises (a thread traceback) as
+    # it fails those futures for the workers terminated here.
+    futures = [pool.submit(function, item) for item in items]
     try:
-        yield from pool.map(function, items)
+        for future in futures:
+            yield future.result()
     except BaseException:
         # Ctrl-C, an error, or the caller leaving early: the work left is not done.
-        pool.shutdown(wait=False, cancel_futures=True)
         for worker in set(multiprocessing.active_children()) - before:
             worker.terminate()
         raise
