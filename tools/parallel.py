@@ -36,10 +36,10 @@ def ordered_map(
     # Submitted rather than mapped: Executor.map cancels the futures left when its iterator
     # closes, and on Python 3.11 the pool's own thread then raises (a thread traceback) as
     # it fails those futures for the workers terminated here.
-    futures = [pool.submit(function, item) for item in items]
+    pending = [pool.submit(function, item) for item in items][::-1]  # run in order
     try:
-        for future in futures:
-            yield future.result()
+        while pending:  # popped, so a result is not held here once it is yielded
+            yield pending.pop().result()
     except BaseException:
         # Ctrl-C, an error, or the caller leaving early: the work left is not done.
         for worker in set(multiprocessing.active_children()) - before:
