@@ -123,8 +123,8 @@ class OverrideArbiter:
         # The status thread reads while the control thread may add a source.
         return tuple(self._sources.items())
 
-    def _fresh(self, now_s: float) -> list[_Source]:
-        return [s for _, s in self._snapshot() if not s.watchdog.expired(now_s)]
+    def _any_fresh(self, now_s: float) -> bool:
+        return any(not s.watchdog.expired(now_s) for _, s in self._snapshot())
 
     def _limits(self, now_s: float) -> dict[str, tuple[float, float, Rejection | None]]:
         """Per source that limits k now: (its k, when it was heard, the rejection that sets
@@ -140,19 +140,19 @@ class OverrideArbiter:
         return limits
 
     def k_watchdog(self, now_s: float) -> float:
-        return 1.0 if self._fresh(now_s) else 0.0
+        return 1.0 if self._any_fresh(now_s) else 0.0
 
     def k_override(self, now_s: float) -> float:
         """The minimum k of the sources that limit it (0 for one whose measurement has
         expired); 0 when no source is fresh."""
-        if not self._fresh(now_s):
+        if not self._any_fresh(now_s):
             return 0.0
         return min(k for k, _, _ in self._limits(now_s).values())
 
     def measurement_expired(self, now_s: float) -> bool:
         """Whether a source that limits k holds it at 0 because its measurement is too old
         (False when no source is fresh: the watchdog stops the robot then)."""
-        limits = self._limits(now_s) if self._fresh(now_s) else {}
+        limits = self._limits(now_s) if self._any_fresh(now_s) else {}
         return any(
             rejection is None and k == 0.0 and self._sources[name].k > 0.0
             for name, (k, _, rejection) in limits.items()
@@ -166,7 +166,7 @@ class OverrideArbiter:
     def in_force(self, now_s: float) -> InForce | None:
         """The source whose override is in force: of those that limit k, the one with the
         least k (of those, the one heard last); None when no source is fresh."""
-        if not self._fresh(now_s):
+        if not self._any_fresh(now_s):
             return None
         limits = self._limits(now_s)
         source = min(limits, key=lambda n: (limits[n][0], -limits[n][1]))
@@ -180,7 +180,3 @@ class OverrideArbiter:
         if in_force.rejection is not None:
             return in_force.rejection.source_stamp_ns
         return self._sources[in_force.source].source_stamp_ns
-
-    @property
-    def sources(self) -> tuple[str, ...]:
-        return tuple(self._sources)
