@@ -129,8 +129,10 @@ class RobotState(Message):
     task_time_s: NonNegative
     cycle: Annotated[int, Field(ge=0)]
     clock: Literal["realtime", "lockstep"]
-    # The braking model in force (stop from full speed in stop_time_s), for S(t)'s T_S.
+    # The braking model in force (stop from full speed in stop_time_s), for S(t)'s T_S, and
+    # the most applied_k rises per second, for how much faster the robot may go within T_R.
     stop_time_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    rise_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     watchdog_timeout_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
     @model_validator(mode="after")
@@ -231,6 +233,8 @@ class SpeedOverride(Message):
     distance_m: NonNegative | None
     alpha: Probability
     v_h: Finite
+    # The robot's approach speed over T_R: as measured at the capture, plus what the robot
+    # may gain within T_R as k rises (B brakes from the speed at its end).
     v_r: Finite
     t_r: NonNegative
     t_s: NonNegative

@@ -57,6 +57,7 @@ def all_samples() -> list[m.Message]:
             cycle=2,
             clock="realtime",
             stop_time_s=0.3,
+            rise_rate_per_s=2.0,
             watchdog_timeout_s=0.1,
         ),
         m.HumanClusters(

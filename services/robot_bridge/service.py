@@ -209,6 +209,7 @@ class RobotBridge:
             cycle=self._controller.cycle_count,
             clock=self._settings.clock,
             stop_time_s=self._settings.stop_time_s,
+            rise_rate_per_s=self._settings.rise_rate_per_s,
             watchdog_timeout_s=self._settings.watchdog_timeout_s,
         )
 

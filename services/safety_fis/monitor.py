@@ -2,10 +2,10 @@
 
 Consumes the newest closest-point measurement (capture time, distance, the human point with
 its Kalman velocity, the robot point with its Jacobian velocity, the human point's
-temperature), the robot state's stamp and stopping time, and the time now (all seconds on
-one clock: wall time in realtime, simulation time in lockstep). Produces a `Decision`: k in
-[0, 1] with every term of S that explains it, the mode (fis, constant, fail_safe) and the
-reason. Pure: no zenoh, no environment, no clock of its own.
+temperature), the robot state's stamp, stopping time, applied k and rise rate, and the time
+now (all seconds on one clock: wall time in realtime, simulation time in lockstep). Produces
+a `Decision`: k in [0, 1] with every term of S that explains it, the mode (fis, constant,
+fail_safe) and the reason. Pure: no zenoh, no environment, no clock of its own.
 
 - fis: v_H and v_R are the approach speeds on the line between the closest points (Costanzo
   eqs. 13-14), alpha comes from the fuzzy system on d_dot = -(v_H + v_R), p_R_dot . p_H_dot
@@ -33,9 +33,13 @@ carries, else the default cell's box of that label) and the robot's link spheres
 along the reaction-and-stopping horizon (the next path segment), and the same S.
 Without a prediction the override is exactly the one above.
 
-B, the robot's stopping distance, is never taken smaller than the robot's own braking
-distance at its current approach speed (v_R T_S / 2 at constant deceleration), and T_S is the
-robot's reported stopping time when it is longer than the configured one. With
+v_R is the robot point's approach speed over T_R, not only as measured at the capture: the
+governor may raise k meanwhile (by the robot state's rise rate, up to 1), and the robot's
+approach speed with it by up to `robot_max_speed_m_s` times that rise; S_R takes its mean
+over T_R. B, the robot's stopping distance, is never taken smaller than the robot's own
+braking distance from the speed it may have reached at the end of T_R (v_R T_S / 2 at constant
+deceleration), and T_S is the robot's reported stopping time when it is longer than the
+configured one. With
 `measured_latency`, T_R is the p99 of the measured reaction times when that is larger than
 the configured T_R (never smaller): capture to the moment the robot stops acting on the
 measurement, which is the capture-to-apply latency of the next one plus the time between
@@ -61,6 +65,7 @@ from services.safety_fis.separation import (
     approach_speeds,
     constant_separation,
     protective_separation,
+    robot_approach_over,
     speed_override,
 )
 
@@ -91,6 +96,9 @@ class MonitorConfig:
     # of the human speed: a track just started has 1.6 m/s, its first update about 0.75 m/s.
     # S then takes the ISO/TS 15066 constant speed (eq. 1), not a speed of 0.
     max_velocity_sigma: float = 1.0
+    # The fastest any point of the robot moves at k = 1 (m/s): how much faster than measured
+    # it may approach within T_R as k rises. The demo cell's SIA5D task reaches 0.88 m/s.
+    robot_max_speed_m_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.closest_timeout_s <= 0 or self.robot_state_timeout_s <= 0:
@@ -103,6 +111,8 @@ class MonitorConfig:
             raise ValueError("latency_window must hold at least 10 samples")
         if not self.max_clock_skew_s >= 0:
             raise ValueError("max_clock_skew_s must not be negative")
+        if not (math.isfinite(self.robot_max_speed_m_s) and self.robot_max_speed_m_s > 0):
+            raise ValueError("robot_max_speed_m_s must be finite and positive")
 
 
 @dataclass(frozen=True)
@@ -136,6 +146,11 @@ class RobotStatus:
     # Link spheres (N, 4) now and where the robot will be along T_R + T_S on its current
     # joint velocities: the path segment a predicted reach must keep clear of.
     spheres_ahead: FloatArray | None = None
+    # The speed override applied at `stamp_s` and the most it may rise per second (the
+    # bridge's governor): how much faster than measured the robot may move within T_R. The
+    # defaults know nothing: the robot might be stopped and take full speed at once.
+    applied_k: float = 0.0
+    rise_rate_per_s: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -404,8 +419,8 @@ class SafetyMonitor:
         distance = float(closest.distance_m)
         if not math.isfinite(distance) or distance < 0:
             raise ValueError(f"distance {distance}")
-        params = self._parameters(robot, v_r)
-        d_dot = -(v_h + v_r)
+        d_dot = -(v_h + v_r)  # as measured: the fuzzy system's input
+        params, v_r = self._robot_terms(robot, v_r, closest.capture_s)
         product = float(np.dot(closest.robot_velocity, closest.human_velocity))
         temperature = closest.temperature_c
         low, high = self.config.plausible_temperature_c
@@ -431,11 +446,30 @@ class SafetyMonitor:
             return None
         return self._fis.alpha_old(decision.d_dot, decision.velocity_product)
 
-    def _parameters(self, robot: RobotStatus, v_r: float) -> SeparationParameters:
+    def _robot_terms(
+        self, robot: RobotStatus, v_r: float, capture_s: float
+    ) -> tuple[SeparationParameters, float]:
+        """S's parameters for this robot state, and v_R over T_R (its rise included)."""
         base = self.config.separation
-        t_s = max(base.t_s, robot.stop_time_s)
-        braking = max(v_r, 0.0) * t_s / 2.0  # constant deceleration from v_r to 0 in T_S
-        return replace(base, t_r=self.reaction_time_s(), t_s=t_s, b=max(base.b, braking))
+        t_r, t_s = self.reaction_time_s(), max(base.t_s, robot.stop_time_s)
+        approach = robot_approach_over(
+            v_r, _headroom_at(robot, capture_s), robot.rise_rate_per_s,
+            self.config.robot_max_speed_m_s, t_r,
+        )  # fmt: skip
+        braking = max(approach.final, 0.0) * t_s / 2.0  # constant deceleration to 0 in T_S
+        return replace(base, t_r=t_r, t_s=t_s, b=max(base.b, braking)), approach.mean
+
+
+def _headroom_at(robot: RobotStatus, capture_s: float) -> float:
+    """How far k may have been below 1 at the capture (whose v_R is measured), from the k
+    applied at the robot state's stamp: k changes by at most the rise rate, or the braking
+    rate (1 / T_S), per second between the two."""
+    k = robot.applied_k
+    if not (math.isfinite(k) and 0.0 <= k <= 1.0):
+        raise ValueError(f"applied k {k}")
+    elapsed = abs(robot.stamp_s - capture_s)
+    drift = max(robot.rise_rate_per_s, 1.0 / robot.stop_time_s) * elapsed if elapsed else 0.0
+    return min(1.0, 1.0 - k + drift)
 
 
 def _stop(reason: str, age: float | None) -> Decision:

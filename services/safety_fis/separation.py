@@ -16,6 +16,8 @@ Produces:
 
 - `approach_speeds`: v_H and v_R, the closest-point velocities projected on the line between
   the closest points (Costanzo et al., IEEE T-ASE 2020, eqs. 13-14), positive when approaching;
+- `robot_approach_over`: v_R over T_R when the robot may speed up meanwhile (its mean, and
+  its value at the end that braking starts from);
 - `SeparationTerms`: every term of S(t) (Costanzo eq. 2) or of the constant ISO/TS 15066 form
   (eq. 1). Its fields map one to one onto `SpeedOverride` (`s` -> `separation_m`, `warning`
   -> `warning_m`, the rest by name), so a published slowdown can be explained;
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -81,6 +84,43 @@ def approach_speeds(
 # ---------------------------------------------------------------------------------------------
 # Parameters and terms of S
 # ---------------------------------------------------------------------------------------------
+
+
+class RobotApproach(NamedTuple):
+    """The robot point's approach speed over a reaction time in which it may speed up (m/s):
+    its mean, for S_R = v_R T_R, and its value at the end, which the braking starts from."""
+
+    mean: float
+    final: float
+
+
+def robot_approach_over(
+    v_r: float, headroom_k: float, rise_rate_per_s: float, max_speed: float, t_r: float
+) -> RobotApproach:
+    """v_R over T_R when the speed override may rise meanwhile (ISO/TS 15066 integrates v_R
+    over T_R; the measured v_R holds only while k does not rise).
+
+    The robot moves at k times its nominal speed, so within T_R its approach speed grows by
+    at most `max_speed` (the fastest any of its points moves at k = 1) times the rise of k:
+    `rise_rate_per_s` (the governor's) times the time elapsed, and never more than
+    `headroom_k` (1 less the k it rises from). A robot at full speed cannot speed up, and the
+    measured v_R is the bound; a stopped one may reach `max_speed` * min(1, rate * T_R).
+    """
+    v_r = _finite(v_r, "v_r")
+    for name, value in (("headroom_k", headroom_k), ("max_speed", max_speed), ("t_r", t_r)):
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value}")
+    if not rise_rate_per_s > 0.0:  # inf: the robot may take any k at once
+        raise ValueError(f"rise_rate_per_s must be > 0, got {rise_rate_per_s}")
+    if t_r == 0.0:
+        return RobotApproach(v_r, v_r)
+    headroom = min(headroom_k, 1.0)
+    reached_s = headroom / rise_rate_per_s  # when k stops rising
+    if reached_s >= t_r:
+        rise, area = rise_rate_per_s * t_r, rise_rate_per_s * t_r * t_r / 2.0
+    else:
+        rise, area = headroom, headroom * (t_r - reached_s / 2.0)
+    return RobotApproach(v_r + max_speed * area / t_r, v_r + max_speed * rise)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import logging
 import threading
 import time
 from collections import deque
+from dataclasses import replace
 
 import numpy as np
 
@@ -63,6 +64,7 @@ def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
         lost_person_hold_s=settings.lost_person_hold_s,
         max_clock_skew_s=settings.max_clock_skew_s,
         max_velocity_sigma=settings.max_velocity_sigma,
+        robot_max_speed_m_s=settings.robot_max_speed_m_s,
     )  # fmt: skip
 
 
@@ -214,7 +216,8 @@ class SafetyFis:
         the end of the reaction-and-stopping horizon on the current joint velocities (the
         path segment a predicted reach must keep clear of). Only a prediction needs that
         forward kinematics."""
-        status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s)
+        status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s, applied_k=robot.applied_k,
+                             rise_rate_per_s=robot.rise_rate_per_s)  # fmt: skip
         if not with_path:
             return status
         horizon = horizon_s(self._monitor.config.separation, status,
@@ -225,7 +228,7 @@ class SafetyFis:
         for fraction in PATH_SAMPLES:
             centres, radii, _ = self._model.link_spheres(q + q_dot * horizon * fraction)
             path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
-        return RobotStatus(status.stamp_s, status.stop_time_s, np.vstack(path))
+        return replace(status, spheres_ahead=np.vstack(path))
 
     def _note_applied(self, robot: RobotState) -> None:
         """In zenoh's thread: when the measurement in force changes, note how old the one it

@@ -35,7 +35,10 @@ class SafetyFisSettings(ServiceSettings):
         TERMS.t_s, ge=0, description="T_S, robot stopping time (s); the robot's own, if longer."
     )
     b: float = Field(
-        TERMS.b, ge=0, description="B, stopping distance (m); at least v_R T_S / 2 at run time."
+        TERMS.b,
+        ge=0,
+        description="B, stopping distance (m); at least v_R T_S / 2 at run time, from the "
+        "speed the robot may reach within T_R.",
     )
     c: float = Field(TERMS.c, ge=0, description="C, intrusion distance (m).")
     z_s: float = Field(TERMS.z_s, ge=0, description="Z_S, human position uncertainty (m).")
@@ -69,6 +72,14 @@ class SafetyFisSettings(ServiceSettings):
         description="fis mode: a tracked human velocity less certain than this (standard "
         "deviation, m/s; a new track's is 1.6) is not yet a measurement, and S takes the ISO "
         "constant human speed (eq. 1) instead.",
+    )
+    robot_max_speed_m_s: float = Field(
+        MONITOR.robot_max_speed_m_s,
+        gt=0,
+        allow_inf_nan=False,
+        description="The fastest any point of the robot moves at full speed (k = 1), m/s: "
+        "while k rises within T_R the robot may approach this much faster per unit of k than "
+        "measured (the demo cell's task: 0.88 m/s). Set it to the robot's safety-rated limit.",
     )
     measured_latency: bool = Field(
         False,

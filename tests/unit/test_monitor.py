@@ -17,7 +17,15 @@ from services.safety_fis.monitor import (
 from services.safety_fis.separation import SeparationParameters
 from services.sensor_fusion.tracking import ClosestPointTracker
 
-ROBOT = RobotStatus(stamp_s=10.0, stop_time_s=0.3)
+
+def _robot(stamp_s: float, stop_time_s: float, **kwargs) -> RobotStatus:
+    """A robot state at full speed (unless told): within T_R it goes no faster than measured,
+    give or take what k may change between the state and the capture."""
+    return RobotStatus(stamp_s, stop_time_s, **{"applied_k": 1.0, "rise_rate_per_s": 2.0,
+                                                **kwargs})  # fmt: skip
+
+
+ROBOT = _robot(stamp_s=10.0, stop_time_s=0.3)
 
 
 def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature=34.0,
@@ -38,12 +46,12 @@ def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature
         (None, ROBOT, 10.0, "no closest-point measurement"),
         (_closest(capture_s=9.8), ROBOT, 10.0, "closest point 0.200 s old"),
         (_closest(), None, 10.0, "no robot state"),
-        (_closest(), RobotStatus(9.9, 0.3), 10.0, "robot state 0.100 s old"),
+        (_closest(), _robot(9.9, 0.3), 10.0, "robot state 0.100 s old"),
         (_closest(distance=math.nan), ROBOT, 10.0, "invalid input"),
         (_closest(v_h=(math.inf, 0, 0)), ROBOT, 10.0, "invalid input"),
         (_closest(capture_s=math.nan), ROBOT, 10.0, "closest point nan s old"),
         (_closest(capture_s=10.02), ROBOT, 10.0, "closest point stamped 0.020 s in the future"),
-        (_closest(), RobotStatus(10.5, 0.3), 10.0, "robot state stamped 0.500 s in the future"),
+        (_closest(), _robot(10.5, 0.3), 10.0, "robot state stamped 0.500 s in the future"),
     ],
 )
 def test_missing_stale_or_invalid_input_stops_the_robot(closest, robot, now, reason):
@@ -60,7 +68,7 @@ def test_a_measurement_older_than_t_r_stops_the_robot_within_the_timeout():
 
 
 def test_a_robot_path_that_cannot_be_measured_against_a_prediction_stops_the_robot():
-    broken = RobotStatus(10.0, 0.3, spheres_ahead=np.zeros((0, 4)))
+    broken = _robot(10.0, 0.3, spheres_ahead=np.zeros((0, 4)))
     decision = SafetyMonitor().decide(_closest(distance=1.2), broken, 10.0,
                                       ReachPrediction(9.98, 1))  # fmt: skip
     assert decision.k == 0.0 and decision.reason.startswith("invalid input: robot path")
@@ -76,7 +84,7 @@ def _lost_frames(monitor, first_s, count, make=lambda t: ClosestMeasurement(t, p
     ks = []
     for i in range(count):
         t = first_s + i / 30
-        ks.append(monitor.decide(make(t), RobotStatus(t + 0.005, 0.3), t + 0.01).k)
+        ks.append(monitor.decide(make(t), _robot(t + 0.005, 0.3), t + 0.01).k)
     return ks
 
 
@@ -87,7 +95,7 @@ def test_a_person_lost_from_view_near_the_robot_holds_it_stopped_for_a_while():
     assert ks[:31] == [0.0] * 31, "held for 1 s of frames without the person"
     assert ks[31:] == [1.0] * 9
     # One lost far from the robot (beyond nu*S) is not held.
-    assert monitor.decide(_closest(distance=3.0, capture_s=20.0), RobotStatus(20.0, 0.3),
+    assert monitor.decide(_closest(distance=3.0, capture_s=20.0), _robot(20.0, 0.3),
                           20.0).k == 1.0  # fmt: skip
     assert _lost_frames(monitor, 20.05, 3) == [1.0] * 3
 
@@ -132,11 +140,11 @@ def test_a_cluster_seen_after_a_gap_without_the_person_does_not_vouch_for_them(g
     for i in range(1, 11):
         t = 10.0 + i / 30
         if gap == "invalid distance":
-            monitor.decide(_closest(distance=math.nan, capture_s=t), RobotStatus(t, 0.3), t)
+            monitor.decide(_closest(distance=math.nan, capture_s=t), _robot(t, 0.3), t)
         elif gap == "stale robot state":
-            stale = monitor.decide(_closest(distance=1.2, capture_s=t), RobotStatus(9.9, 0.3), t)
+            stale = monitor.decide(_closest(distance=1.2, capture_s=t), _robot(9.9, 0.3), t)
             assert stale.reason.startswith("robot state")
-    after = monitor.decide(_closest(distance=1.2, capture_s=10.34), RobotStatus(10.34, 0.3),
+    after = monitor.decide(_closest(distance=1.2, capture_s=10.34), _robot(10.34, 0.3),
                            10.35)  # fmt: skip
     assert after.k == 0.0 and after.reason.startswith("person lost from view 0.45 m")
 
@@ -155,7 +163,7 @@ def test_sparse_measurements_without_the_person_do_not_hold_forever():
     monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0)
     # Every 0.2 s (each fresh when decided), nobody: each gap counts 0.15 s, so the hold
     # ends after about 1 / 0.15 measurements instead of starting again at each.
-    ks = [monitor.decide(ClosestMeasurement(t, present=False), RobotStatus(t, 0.3), t + 0.01).k
+    ks = [monitor.decide(ClosestMeasurement(t, present=False), _robot(t, 0.3), t + 0.01).k
           for t in 10.0 + 0.2 * np.arange(12)]  # fmt: skip
     assert ks == [0.0] * 7 + [1.0] * 5
 
@@ -267,14 +275,51 @@ def test_the_lost_person_hold_reason_names_where_the_person_was():
 
 def test_constant_mode_is_the_iso_baseline():
     monitor = SafetyMonitor(MonitorConfig(mode="constant"))
-    # Robot moving towards the human at 0.5 m/s, the ISO example's figures: S ~ 1.20 m.
-    decision = monitor.decide(_closest(distance=1.5, v_r=(0.5, 0, 0)), ROBOT, 10.0)
+    # Robot moving towards the human at 0.5 m/s at full speed (the robot state of the
+    # capture), the ISO example's figures: S ~ 1.20 m.
+    decision = monitor.decide(_closest(distance=1.5, v_r=(0.5, 0, 0), capture_s=10.0), ROBOT,
+                              10.0)  # fmt: skip
     assert decision.terms.s == pytest.approx(1.198, abs=1e-3)
     assert 0.0 < decision.k < 1.0 and decision.mode == "constant"
     fresh = SafetyMonitor(MonitorConfig(mode="constant"))
     assert fresh.decide(_closest(distance=1.1, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 0.0
     fresh = SafetyMonitor(MonitorConfig(mode="constant"))
     assert fresh.decide(_closest(distance=2.5, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 1.0
+
+
+def test_s_covers_the_robot_speeding_up_within_t_r():
+    # The ISO example, but the robot at k = 0.5 with the governor free to raise k by 2 per
+    # second: within T_R = 0.15 s k rises by up to 0.3, and the approach speed by up to
+    # 0.3 x 1.0 m/s (the robot's top speed), 0.15 m/s on average over T_R.
+    closest = _closest(distance=1.5, v_r=(0.5, 0, 0), capture_s=10.0)
+    rising = SafetyMonitor(MonitorConfig(mode="constant")).decide(
+        closest, _robot(10.0, 0.3, applied_k=0.5), 10.0
+    )
+    assert rising.terms.v_r == pytest.approx(0.5 + 0.15)
+    assert rising.terms.b == pytest.approx((0.5 + 0.3) * 0.3 / 2)  # braking from 0.8 m/s
+    assert rising.terms.s == pytest.approx(1.198 + 0.15 * 0.15 + 0.045, abs=1e-3)
+    # Near full speed k can rise only to 1: by 0.1 in the first 0.05 s of T_R.
+    near_full = SafetyMonitor(MonitorConfig(mode="constant")).decide(
+        closest, _robot(10.0, 0.3, applied_k=0.9), 10.0
+    )
+    assert near_full.terms.v_r == pytest.approx(0.5 + 0.1 * (0.15 - 0.025) / 0.15)
+    # A robot state that says nothing of k or its rise: the robot may reach full speed at once.
+    unknown = SafetyMonitor(MonitorConfig(mode="constant")).decide(
+        closest, RobotStatus(10.0, 0.3), 10.0
+    )
+    assert unknown.terms.v_r == pytest.approx(1.5)
+    assert unknown.terms.b == pytest.approx(1.5 * 0.3 / 2)
+    # Between a state at 10.02 s and the capture at 10.0 s, k may have fallen from 1 at the
+    # braking rate (1 / 0.3 s): the robot may have been at k = 0.933 at the capture.
+    later = SafetyMonitor(MonitorConfig(mode="constant")).decide(closest, _robot(10.02, 0.3), 10.02)
+    headroom = 0.02 / 0.3
+    assert later.terms.v_r == pytest.approx(0.5 + headroom * (0.15 - headroom / 4) / 0.15)
+
+
+@pytest.mark.parametrize("applied_k", [math.nan, -0.1, 1.5])
+def test_an_applied_k_out_of_range_stops_the_robot(applied_k):
+    decision = SafetyMonitor().decide(_closest(), _robot(10.0, 0.3, applied_k=applied_k), 10.0)
+    assert decision.k == 0.0 and "applied k" in decision.reason
 
 
 @pytest.mark.parametrize("sigma", [1.6, math.inf, math.nan])
@@ -325,7 +370,7 @@ def test_the_override_never_exceeds_what_the_inputs_allow():
                 distance=rng.uniform(0, 3), v_h=rng.uniform(-2, 2, 3),
                 v_r=rng.uniform(-1.5, 1.5, 3), temperature=rng.uniform(20, 40),
             )  # fmt: skip
-            decision = monitor.decide(closest, RobotStatus(10.0, rng.uniform(0.1, 0.6)), 10.0)
+            decision = monitor.decide(closest, _robot(10.0, rng.uniform(0.1, 0.6)), 10.0)
             terms = decision.terms
             assert 0.0 <= decision.k <= 1.0
             if decision.distance_m <= terms.s:
@@ -355,7 +400,7 @@ def test_a_predicted_reach_into_the_robots_path_slows_it_before_the_hand_arrives
     monitor = SafetyMonitor()
     # The robot about to place into box 1 (0.45, 0.0): its spheres over the box's opening.
     over_box = np.array([[0.45, 0.0, 0.38, 0.05], [0.3, 0.0, 0.6, 0.08]])
-    robot = RobotStatus(10.0, 0.3, spheres_ahead=over_box)
+    robot = _robot(10.0, 0.3, spheres_ahead=over_box)
     closest = _closest(distance=1.2)  # the worker's hand still far: full speed on its own
     alone = monitor.decide(closest, robot, 10.0)
     assert alone.k == 1.0
@@ -363,22 +408,22 @@ def test_a_predicted_reach_into_the_robots_path_slows_it_before_the_hand_arrives
     reach = ReachPrediction(capture_s=9.98, region=1)
     slowed = monitor.decide(closest, robot, 10.0, reach)
     assert slowed.k == 0.0 and slowed.reason.startswith("predicted reach into region 1")
-    above = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.98, 0.05]]))
+    above = _robot(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.98, 0.05]]))
     nearing = monitor.decide(closest, above, 10.0, reach)  # 0.6 m over the region: slower
     assert 0.0 < nearing.k < 1.0 and "0.60 m" in nearing.reason
     assert monitor.decide(closest, robot, 10.0, ReachPrediction(9.98, 5)).k < 1.0
-    away = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -0.6, 0.5, 0.05]]))
+    away = _robot(10.0, 0.3, spheres_ahead=np.array([[0.1, -0.6, 0.5, 0.05]]))
     assert monitor.decide(closest, away, 10.0, ReachPrediction(9.98, 5)) == alone
     for ignored in (ReachPrediction(9.98, -1), ReachPrediction(9.5, 1)):  # none; stale
         assert monitor.decide(closest, robot, 10.0, ignored) == alone
-    no_path = RobotStatus(10.0, 0.3)  # a prediction it cannot judge: invalid input
+    no_path = _robot(10.0, 0.3)  # a prediction it cannot judge: invalid input
     unjudged = monitor.decide(closest, no_path, 10.0, reach)
     assert unjudged.k == 0.0 and unjudged.mode == "fail_safe"
 
 
 def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_box():
     monitor = SafetyMonitor()
-    over_box_1 = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
+    over_box_1 = _robot(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
     closest = _closest(distance=1.2)
     alone = monitor.decide(closest, over_box_1, 10.0)
     # Label 1 of a model trained in another cell: a target 1 m from the robot's path.
@@ -395,7 +440,7 @@ def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_b
 
 def test_a_predicted_reach_counts_when_perception_has_just_lost_the_person():
     monitor = SafetyMonitor()
-    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
     seen = monitor.decide(_closest(distance=1.2, capture_s=9.9), robot, 10.0)
     assert seen.k == 1.0
     nobody = ClosestMeasurement(capture_s=9.98, present=False)
@@ -405,13 +450,13 @@ def test_a_predicted_reach_counts_when_perception_has_just_lost_the_person():
     assert reached.k == 0.0 and reached.reason.startswith("predicted reach into region 1")
     assert reached.terms == seen.terms
     # Far from the robot's path, the prediction changes nothing.
-    away = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    away = _robot(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
     assert monitor.decide(nobody, away, 10.0, ReachPrediction(9.95, 1)).k == 1.0
 
 
 def test_a_predicted_reach_with_nobody_seen_lately_stops_the_robot():
     monitor = SafetyMonitor()
-    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
     nobody = ClosestMeasurement(capture_s=9.98, present=False)
     decision = monitor.decide(nobody, robot, 10.0, ReachPrediction(9.95, 1))
     assert decision.k == 0.0 and "nobody in view to judge it by" in decision.reason
@@ -419,7 +464,7 @@ def test_a_predicted_reach_with_nobody_seen_lately_stops_the_robot():
 
 def test_a_prediction_from_the_future_stops_the_robot():
     monitor = SafetyMonitor()
-    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
     decision = monitor.decide(_closest(distance=1.2), robot, 10.0, ReachPrediction(10.2, 1))
     assert decision.k == 0.0 and decision.mode == "fail_safe"
     assert "region prediction stamped 0.200 s in the future" in decision.reason
@@ -427,7 +472,7 @@ def test_a_prediction_from_the_future_stops_the_robot():
 
 def test_a_bad_prediction_with_nobody_in_view_stops_for_that_decision_only():
     monitor = SafetyMonitor()
-    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.1, -1.6, 0.5, 0.05]]))
     # Sensor fusion sends a distance of 0 when nobody is there: no sighting to hold on.
     nobody = ClosestMeasurement(capture_s=9.98, present=False, distance_m=0.0)
     assert monitor.decide(nobody, robot, 10.0, ReachPrediction(10.2, 1)).k == 0.0
@@ -438,7 +483,7 @@ def test_a_bad_prediction_with_nobody_in_view_stops_for_that_decision_only():
 
 def test_a_reach_seen_by_replicas_is_judged_by_the_largest_s_of_their_last_capture():
     monitor = SafetyMonitor()
-    robot = RobotStatus(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.98, 0.05]]))
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.98, 0.05]]))
     # Both far enough for full speed (no near sighting to hold on), the second one slower.
     fast = _closest(distance=3.0, v_h=(-1.5, 0, 0), capture_s=9.9)
     slow = _closest(distance=3.0, capture_s=9.9)

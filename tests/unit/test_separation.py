@@ -16,6 +16,7 @@ from services.safety_fis.separation import (
     approach_speeds,
     constant_separation,
     protective_separation,
+    robot_approach_over,
     speed_override,
     speed_override_array,
 )
@@ -360,3 +361,44 @@ def test_s_is_at_least_the_static_margin_and_grows_with_alpha(v_h, v_r, alpha_lo
     high = protective_separation(v_h, v_r, alpha_high, PARAMS)
     assert PARAMS.static_margin <= low.s <= high.s
     assert high.warning == pytest.approx(NU * high.s)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    v_r=st.floats(-2.0, 2.0),
+    applied=st.floats(0.0, 1.0),
+    rate=st.floats(0.1, 50.0),
+    max_speed=st.floats(0.1, 3.0),
+    t_r=st.floats(0.01, 0.5),
+)
+def test_robot_approach_over_bounds_a_simulated_rise(v_r, applied, rate, max_speed, t_r):
+    # The robot at k = `applied` approaching at v_r (so v_r / applied per unit of k, which is
+    # at most max_speed), k rising at `rate` to 1: its mean and final speeds over T_R.
+    per_k = v_r / applied if applied > 0.01 else math.copysign(max_speed, v_r)
+    per_k = max(-max_speed, min(max_speed, per_k))
+    times = np.linspace(0.0, t_r, 2001)
+    speeds = np.minimum(1.0, applied + rate * times) * per_k + (v_r - applied * per_k)
+    bound = robot_approach_over(v_r, 1.0 - applied, rate, max_speed, t_r)
+    assert bound.final >= speeds[-1] - 1e-9
+    assert bound.mean >= np.trapezoid(speeds, times) / t_r - 1e-6
+    assert bound.mean <= bound.final + 1e-12 and bound.mean >= v_r
+
+
+def test_robot_approach_over_at_full_speed_and_from_a_stop():
+    assert robot_approach_over(0.4, 0.0, 2.0, 1.0, 0.15) == (0.4, 0.4)
+    # From a stop at 2/s: k reaches 0.3 by the end of T_R, 0.15 on average.
+    stopped = robot_approach_over(0.0, 1.0, 2.0, 1.0, 0.15)
+    assert stopped.mean == pytest.approx(0.15) and stopped.final == pytest.approx(0.3)
+    # Any k at once (no rise rate known): full speed from the start.
+    assert robot_approach_over(0.0, 1.0, math.inf, 1.0, 0.15) == (1.0, 1.0)
+    assert robot_approach_over(0.2, 1.0, 2.0, 1.0, 0.0) == (0.2, 0.2)
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [(math.nan, 1.0, 2.0, 1.0, 0.15), (0.0, -0.1, 2.0, 1.0, 0.15), (0.0, 1.0, 0.0, 1.0, 0.15),
+     (0.0, 1.0, math.nan, 1.0, 0.15), (0.0, 1.0, 2.0, math.inf, 0.15)],
+)  # fmt: skip
+def test_robot_approach_over_rejects_invalid_input(arguments):
+    with pytest.raises(ValueError):
+        robot_approach_over(*arguments)

@@ -280,3 +280,21 @@ def test_simulated_controller_starts_still_and_counts_cycles(robot, task):
         with pytest.raises(ValueError):
             controller.write_speed_override(bad)
     assert controller.speed_override == 1.0
+
+
+def test_the_demo_task_keeps_every_robot_point_below_the_fis_top_speed():
+    # The safety FIS bounds how much faster the robot may approach within T_R by this top
+    # speed; the demo cell's task must not exceed it anywhere on a link sphere's surface.
+    from services.safety_fis.monitor import MonitorConfig
+
+    model = sia5d()
+    task = default_sia5d_task(model)
+    offsets = np.vstack([np.zeros(3), np.eye(3), -np.eye(3)])
+    fastest = 0.0
+    for tau in np.linspace(0.0, task.period, 400, endpoint=False):
+        q, dq_dtau = task.evaluate(tau)
+        centres, radii, links = model.link_spheres(q)
+        points = (centres[:, None, :] + offsets * radii[:, None, None]).reshape(-1, 3)
+        jacobians = model.point_jacobian(q, np.repeat(links, len(offsets)), points)
+        fastest = max(fastest, float(np.linalg.norm(jacobians @ dq_dtau, axis=-1).max()))
+    assert 0.5 < fastest < MonitorConfig().robot_max_speed_m_s

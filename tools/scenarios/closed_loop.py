@@ -254,8 +254,9 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
                 frames.depth_mm, np.column_stack([centres, radii]), links, t,
                 frames.temperature_c["thermal"],
             )  # fmt: skip
-            decision = loop.monitor.decide(loop.measurement(perception, q, q_dot, t),
-                                           RobotStatus(t, config.stop_time_s), t)  # fmt: skip
+            robot = RobotStatus(t, config.stop_time_s, applied_k=loop.governor.applied,
+                                rise_rate_per_s=config.rise_rate_per_s)  # fmt: skip
+            decision = loop.monitor.decide(loop.measurement(perception, q, q_dot, t), robot, t)
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
         s_true = decision.terms.s if decision.terms else floor_s
