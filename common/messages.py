@@ -129,10 +129,12 @@ class RobotState(Message):
     task_time_s: NonNegative
     cycle: Annotated[int, Field(ge=0)]
     clock: Literal["realtime", "lockstep"]
-    # The braking model in force (stop from full speed in stop_time_s), for S(t)'s T_S, and
-    # the most applied_k rises per second, for how much faster the robot may go within T_R.
+    # The braking model in force (stop from full speed in stop_time_s), for S(t)'s T_S; the
+    # most applied_k rises per second and the control period, for how much faster and how
+    # much longer than T_R the robot may go on an override.
     stop_time_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     rise_rate_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    control_period_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     watchdog_timeout_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
     @model_validator(mode="after")
@@ -191,6 +193,16 @@ class ClosestPoints(Message):
     tracked_velocity: Annotated[np.ndarray, ArraySpec("f8", (3,), "m/s")]
     tracked_covariance: Annotated[np.ndarray, ArraySpec("f8", (6, 6))]
     robot_point_velocity: Annotated[np.ndarray, ArraySpec("f8", (3,), "m/s")]
+    # The robot state whose joint velocities gave robot_point_velocity: its applied k and
+    # stamp (None without a person), for how much faster the robot may go than it went.
+    robot_applied_k: Probability | None = None
+    robot_state_stamp_ns: Stamp | None = None
+
+    @model_validator(mode="after")
+    def _robot_state_known(self):
+        if self.present and (self.robot_applied_k is None or self.robot_state_stamp_ns is None):
+            raise ValueError("a closest pair needs the robot state it was measured with")
+        return self
 
 
 class RegionPrediction(Message):
@@ -233,8 +245,8 @@ class SpeedOverride(Message):
     distance_m: NonNegative | None
     alpha: Probability
     v_h: Finite
-    # The robot's approach speed over T_R: as measured at the capture, plus what the robot
-    # may gain within T_R as k rises (B brakes from the speed at its end).
+    # The robot's approach speed over T_R: its travel towards the human while it still acts
+    # on older commands, over T_R, as k and the path may speed up (B: its travel braking).
     v_r: Finite
     t_r: NonNegative
     t_s: NonNegative

@@ -58,6 +58,7 @@ def all_samples() -> list[m.Message]:
             clock="realtime",
             stop_time_s=0.3,
             rise_rate_per_s=2.0,
+            control_period_s=0.008,
             watchdog_timeout_s=0.1,
         ),
         m.HumanClusters(
@@ -82,6 +83,8 @@ def all_samples() -> list[m.Message]:
             tracked_velocity=np.zeros(3),
             tracked_covariance=np.eye(6),
             robot_point_velocity=np.zeros(3),
+            robot_applied_k=0.5,
+            robot_state_stamp_ns=HEADER["source_stamp_ns"],
         ),
         m.RegionPrediction(
             **HEADER,

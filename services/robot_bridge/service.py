@@ -210,6 +210,7 @@ class RobotBridge:
             clock=self._settings.clock,
             stop_time_s=self._settings.stop_time_s,
             rise_rate_per_s=self._settings.rise_rate_per_s,
+            control_period_s=1.0 / self._settings.rate_hz,
             watchdog_timeout_s=self._settings.watchdog_timeout_s,
         )
 

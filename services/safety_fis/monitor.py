@@ -60,12 +60,13 @@ from numpy.typing import ArrayLike, NDArray
 from common.regions import box_to_spheres_distance, region_bounds
 from services.safety_fis.fuzzy import RiskFactorFis
 from services.safety_fis.separation import (
+    RobotLimits,
     SeparationParameters,
     SeparationTerms,
     approach_speeds,
     constant_separation,
     protective_separation,
-    robot_approach_over,
+    robot_travel,
     speed_override,
 )
 
@@ -96,9 +97,11 @@ class MonitorConfig:
     # of the human speed: a track just started has 1.6 m/s, its first update about 0.75 m/s.
     # S then takes the ISO/TS 15066 constant speed (eq. 1), not a speed of 0.
     max_velocity_sigma: float = 1.0
-    # The fastest any point of the robot moves at k = 1 (m/s): how much faster than measured
-    # it may approach within T_R as k rises. The demo cell's SIA5D task reaches 0.88 m/s.
+    # The fastest any point of the robot moves (m/s) and its velocity changes (m/s^2) at
+    # k = 1: how much faster than measured it may approach before it stops, as k rises and
+    # along its path. The demo cell's SIA5D task reaches 0.89 m/s and 3.7 m/s^2.
     robot_max_speed_m_s: float = 1.0
+    robot_max_acceleration_m_s2: float = 4.0
 
     def __post_init__(self) -> None:
         if self.closest_timeout_s <= 0 or self.robot_state_timeout_s <= 0:
@@ -111,8 +114,9 @@ class MonitorConfig:
             raise ValueError("latency_window must hold at least 10 samples")
         if not self.max_clock_skew_s >= 0:
             raise ValueError("max_clock_skew_s must not be negative")
-        if not (math.isfinite(self.robot_max_speed_m_s) and self.robot_max_speed_m_s > 0):
-            raise ValueError("robot_max_speed_m_s must be finite and positive")
+        for name in ("robot_max_speed_m_s", "robot_max_acceleration_m_s2"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be finite and positive")
 
 
 @dataclass(frozen=True)
@@ -130,6 +134,10 @@ class ClosestMeasurement:
     # The largest standard deviation of the human velocity's components (m/s); unknown
     # (the default, or not finite) counts as a velocity not yet measured.
     human_velocity_sigma: float = math.inf
+    # The robot state whose joint velocities gave `robot_velocity`: its k and its stamp (s).
+    # Unknown k (the default) counts as a robot that may be at full speed on any path.
+    robot_k: float | None = None
+    robot_state_s: float | None = None
 
 
 def velocity_sigma(covariance: ArrayLike) -> float:
@@ -146,11 +154,11 @@ class RobotStatus:
     # Link spheres (N, 4) now and where the robot will be along T_R + T_S on its current
     # joint velocities: the path segment a predicted reach must keep clear of.
     spheres_ahead: FloatArray | None = None
-    # The speed override applied at `stamp_s` and the most it may rise per second (the
-    # bridge's governor): how much faster than measured the robot may move within T_R. The
-    # defaults know nothing: the robot might be stopped and take full speed at once.
-    applied_k: float = 0.0
+    # The bridge's governor and gate: the most k rises per second (the default knows nothing:
+    # any k at once), and its control period, by which the robot acts on an override longer
+    # than T_R (the default: the longest the bridge allows, half its 0.1 s watchdog).
     rise_rate_per_s: float = math.inf
+    control_period_s: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -420,7 +428,7 @@ class SafetyMonitor:
         if not math.isfinite(distance) or distance < 0:
             raise ValueError(f"distance {distance}")
         d_dot = -(v_h + v_r)  # as measured: the fuzzy system's input
-        params, v_r = self._robot_terms(robot, v_r, closest.capture_s)
+        params, v_r = self._robot_terms(robot, v_r, closest)
         product = float(np.dot(closest.robot_velocity, closest.human_velocity))
         temperature = closest.temperature_c
         low, high = self.config.plausible_temperature_c
@@ -447,29 +455,21 @@ class SafetyMonitor:
         return self._fis.alpha_old(decision.d_dot, decision.velocity_product)
 
     def _robot_terms(
-        self, robot: RobotStatus, v_r: float, capture_s: float
+        self, robot: RobotStatus, v_r: float, closest: ClosestMeasurement
     ) -> tuple[SeparationParameters, float]:
-        """S's parameters for this robot state, and v_R over T_R (its rise included)."""
-        base = self.config.separation
+        """S's parameters for this robot state, and v_R: the robot's travel towards the
+        human while it acts on older commands (T_R and a control period), over T_R."""
+        base, config = self.config.separation, self.config
         t_r, t_s = self.reaction_time_s(), max(base.t_s, robot.stop_time_s)
-        approach = robot_approach_over(
-            v_r, _headroom_at(robot, capture_s), robot.rise_rate_per_s,
-            self.config.robot_max_speed_m_s, t_r,
-        )  # fmt: skip
-        braking = max(approach.final, 0.0) * t_s / 2.0  # constant deceleration to 0 in T_S
-        return replace(base, t_r=t_r, t_s=t_s, b=max(base.b, braking)), approach.mean
-
-
-def _headroom_at(robot: RobotStatus, capture_s: float) -> float:
-    """How far k may have been below 1 at the capture (whose v_R is measured), from the k
-    applied at the robot state's stamp: k changes by at most the rise rate, or the braking
-    rate (1 / T_S), per second between the two."""
-    k = robot.applied_k
-    if not (math.isfinite(k) and 0.0 <= k <= 1.0):
-        raise ValueError(f"applied k {k}")
-    elapsed = abs(robot.stamp_s - capture_s)
-    drift = max(robot.rise_rate_per_s, 1.0 / robot.stop_time_s) * elapsed if elapsed else 0.0
-    return min(1.0, 1.0 - k + drift)
+        if not t_r > 0.0:
+            raise ValueError(f"T_R {t_r}: the robot acts on a command for a while")
+        limits = RobotLimits(config.robot_max_speed_m_s, config.robot_max_acceleration_m_s2,
+                             robot.rise_rate_per_s, t_s, robot.control_period_s)  # fmt: skip
+        state_s = closest.robot_state_s
+        lead = state_s - closest.capture_s if state_s is not None else 0.0
+        travel = robot_travel(v_r, closest.robot_k, lead, t_r + robot.control_period_s, limits)
+        params = replace(base, t_r=t_r, t_s=t_s, b=max(base.b, travel.braking))
+        return params, travel.reaction / t_r
 
 
 def _stop(reason: str, age: float | None) -> Decision:

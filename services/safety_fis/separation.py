@@ -16,8 +16,9 @@ Produces:
 
 - `approach_speeds`: v_H and v_R, the closest-point velocities projected on the line between
   the closest points (Costanzo et al., IEEE T-ASE 2020, eqs. 13-14), positive when approaching;
-- `robot_approach_over`: v_R over T_R when the robot may speed up meanwhile (its mean, and
-  its value at the end that braking starts from);
+- `robot_travel`: how far the robot point may come towards the human while it still acts on
+  older commands and then while it brakes, when k and the path may speed up meanwhile
+  (`RobotLimits`): S_R (v_R T_R) and B;
 - `SeparationTerms`: every term of S(t) (Costanzo eq. 2) or of the constant ISO/TS 15066 form
   (eq. 1). Its fields map one to one onto `SpeedOverride` (`s` -> `separation_m`, `warning`
   -> `warning_m`, the rest by name), so a published slowdown can be explained;
@@ -86,41 +87,108 @@ def approach_speeds(
 # ---------------------------------------------------------------------------------------------
 
 
-class RobotApproach(NamedTuple):
-    """The robot point's approach speed over a reaction time in which it may speed up (m/s):
-    its mean, for S_R = v_R T_R, and its value at the end, which the braking starts from."""
+@dataclass(frozen=True)
+class RobotLimits:
+    """What bounds the robot's motion between a measurement and its stop (SI units).
 
-    mean: float
-    final: float
-
-
-def robot_approach_over(
-    v_r: float, headroom_k: float, rise_rate_per_s: float, max_speed: float, t_r: float
-) -> RobotApproach:
-    """v_R over T_R when the speed override may rise meanwhile (ISO/TS 15066 integrates v_R
-    over T_R; the measured v_R holds only while k does not rise).
-
-    The robot moves at k times its nominal speed, so within T_R its approach speed grows by
-    at most `max_speed` (the fastest any of its points moves at k = 1) times the rise of k:
-    `rise_rate_per_s` (the governor's) times the time elapsed, and never more than
-    `headroom_k` (1 less the k it rises from). A robot at full speed cannot speed up, and the
-    measured v_R is the bound; a stopped one may reach `max_speed` * min(1, rate * T_R).
+    max_speed: the fastest any point of the robot moves at k = 1, m/s.
+    max_acceleration: the fastest any point's velocity changes at k = 1, m/s^2 (per second
+      of the task's nominal time: at k the path accelerates k^2 times as fast).
+    rise_rate_per_s: the most k rises per second (the bridge's governor; inf: at once).
+    stop_time_s: a stop from k = 1 takes this long, k falling at 1 / stop_time_s.
+    control_period_s: the governor's step: each period's rise holds for the whole period.
     """
-    v_r = _finite(v_r, "v_r")
-    for name, value in (("headroom_k", headroom_k), ("max_speed", max_speed), ("t_r", t_r)):
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ValueError(f"{name} must be finite and >= 0, got {value}")
-    if not rise_rate_per_s > 0.0:  # inf: the robot may take any k at once
-        raise ValueError(f"rise_rate_per_s must be > 0, got {rise_rate_per_s}")
-    if t_r == 0.0:
-        return RobotApproach(v_r, v_r)
-    headroom = min(headroom_k, 1.0)
-    reached_s = headroom / rise_rate_per_s  # when k stops rising
-    if reached_s >= t_r:
-        rise, area = rise_rate_per_s * t_r, rise_rate_per_s * t_r * t_r / 2.0
+
+    max_speed: float
+    max_acceleration: float
+    rise_rate_per_s: float
+    stop_time_s: float
+    control_period_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed", "max_acceleration", "stop_time_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not self.rise_rate_per_s > 0.0:
+            raise ValueError(f"rise_rate_per_s must be > 0, got {self.rise_rate_per_s}")
+        if not (math.isfinite(self.control_period_s) and self.control_period_s >= 0.0):
+            raise ValueError(
+                f"control_period_s must be finite and >= 0, got {self.control_period_s}"
+            )
+
+
+class RobotTravel(NamedTuple):
+    """How far the robot point may come towards the human (m): while the robot still acts on
+    older commands (`reaction`, S_R) and then while it brakes (`braking`, B)."""
+
+    reaction: float
+    braking: float
+
+
+# Below this k a measured speed says too little of the path's nominal speed (v / k).
+_K_MEASURABLE = 0.05
+_SAMPLES = 32
+
+
+def robot_travel(
+    v_r: float, k: float | None, state_lead_s: float, window_s: float, limits: RobotLimits
+) -> RobotTravel:
+    """Upper bounds of the robot point's travel towards the human over `window_s` from the
+    capture, then over its stop (ISO/TS 15066 integrates v_R over T_R and the stop; the
+    speed measured at one instant holds only while neither k nor the path speeds up).
+
+    `v_r` is the approach speed measured at a robot state whose k is `k` (None: unknown),
+    stamped `state_lead_s` after the capture (negative: before). The robot moves at k times
+    its path's nominal speed g: g per unit of k is v_r / k, changes by at most
+    `max_acceleration` per second of nominal time and never exceeds `max_speed`, while k
+    rises at most at the rise rate, to 1. A speed above what k allows (k * `max_speed`)
+    says k or the limit is wrong: then k may be 1 and the top speed is the one measured.
+    Between the capture and a later state the robot may have been faster (braking, or
+    stopped at once by a fault since): there, the top speed.
+    """
+    v_r, lead = _finite(v_r, "v_r"), _finite(state_lead_s, "state_lead_s")
+    if not (math.isfinite(window_s) and window_s >= 0.0):
+        raise ValueError(f"window_s must be finite and >= 0, got {window_s}")
+    if k is not None and not (math.isfinite(k) and 0.0 <= k <= 1.0):
+        raise ValueError(f"k must lie in [0, 1], got {k}")
+    top = max(limits.max_speed, v_r)  # a robot measured faster than its limit: as measured
+    if k is None or v_r > k * limits.max_speed:  # k unknown, or slower than the robot goes
+        k0, g0 = 1.0, top
+    elif k < _K_MEASURABLE:
+        k0, g0 = k, top
     else:
-        rise, area = headroom, headroom * (t_r - reached_s / 2.0)
-    return RobotApproach(v_r + max_speed * area / t_r, v_r + max_speed * rise)
+        k0, g0 = k, max(v_r / k, -top)
+    if lead >= window_s:  # a state from after the window says nothing of it
+        return RobotTravel(top * window_s, top * limits.stop_time_s / 2.0)
+    unseen = max(lead, 0.0)  # capture to a later state
+    start, end = max(-lead, 0.0), window_s - lead  # the rest, from the state on
+    taus = np.linspace(start, end, _SAMPLES + 1)
+    k_hi, progress = _k_bound(k0, limits.rise_rate_per_s, limits.control_period_s, taus)
+    speeds = k_hi * np.clip(g0 + limits.max_acceleration * progress, 0.0, top)
+    # Both factors only grow with tau: the right sums bound the integral from above.
+    reaction = top * unseen + float(speeds[1:].sum()) * (end - start) / _SAMPLES
+    k_end, progress_end = float(k_hi[-1]), float(progress[-1])
+    stop_progress = k_end * k_end * limits.stop_time_s / 2.0  # nominal time while braking
+    g_stop = min(max(g0 + limits.max_acceleration * (progress_end + stop_progress), 0.0), top)
+    return RobotTravel(reaction, g_stop * stop_progress)
+
+
+def _k_bound(
+    k0: float, rate: float, period: float, taus: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The highest k at each tau >= 0 after a state at k0, and the nominal task time the
+    robot may have advanced by then (the integral of that k). The governor steps once a
+    period, and the robot moves at the k it reaches for the whole period: a period ahead."""
+    if not math.isfinite(rate):  # any k at once
+        return np.ones_like(taus), taus
+    k0 = min(1.0, k0 + rate * period)
+    if k0 >= 1.0:
+        return np.ones_like(taus), taus
+    full_at = (1.0 - k0) / rate
+    rising = np.minimum(taus, full_at)
+    progress = k0 * rising + rate * rising * rising / 2.0 + np.maximum(taus - full_at, 0.0)
+    return k0 + rate * rising, progress
 
 
 @dataclass(frozen=True)

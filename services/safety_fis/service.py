@@ -65,10 +65,12 @@ def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
         max_clock_skew_s=settings.max_clock_skew_s,
         max_velocity_sigma=settings.max_velocity_sigma,
         robot_max_speed_m_s=settings.robot_max_speed_m_s,
+        robot_max_acceleration_m_s2=settings.robot_max_acceleration_m_s2,
     )  # fmt: skip
 
 
 def measurement(message: ClosestPoints) -> ClosestMeasurement:
+    stamp = message.robot_state_stamp_ns
     return ClosestMeasurement(
         capture_s=message.source_stamp_ns / 1e9, present=message.present,
         distance_m=message.distance_m, human_point=np.asarray(message.tracked_point),
@@ -77,6 +79,8 @@ def measurement(message: ClosestPoints) -> ClosestMeasurement:
         robot_velocity=np.asarray(message.robot_point_velocity),
         temperature_c=message.human_temperature_c,
         human_velocity_sigma=velocity_sigma(message.tracked_covariance),
+        robot_k=message.robot_applied_k,
+        robot_state_s=None if stamp is None else stamp / 1e9,
     )  # fmt: skip
 
 
@@ -216,8 +220,9 @@ class SafetyFis:
         the end of the reaction-and-stopping horizon on the current joint velocities (the
         path segment a predicted reach must keep clear of). Only a prediction needs that
         forward kinematics."""
-        status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s, applied_k=robot.applied_k,
-                             rise_rate_per_s=robot.rise_rate_per_s)  # fmt: skip
+        status = RobotStatus(robot.stamp_ns / 1e9, robot.stop_time_s,
+                             rise_rate_per_s=robot.rise_rate_per_s,
+                             control_period_s=robot.control_period_s)  # fmt: skip
         if not with_path:
             return status
         horizon = horizon_s(self._monitor.config.separation, status,

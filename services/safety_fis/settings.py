@@ -37,8 +37,8 @@ class SafetyFisSettings(ServiceSettings):
     b: float = Field(
         TERMS.b,
         ge=0,
-        description="B, stopping distance (m); at least v_R T_S / 2 at run time, from the "
-        "speed the robot may reach within T_R.",
+        description="B, stopping distance (m); at run time at least the robot's travel while "
+        "it brakes, from the speed it may reach by then.",
     )
     c: float = Field(TERMS.c, ge=0, description="C, intrusion distance (m).")
     z_s: float = Field(TERMS.z_s, ge=0, description="Z_S, human position uncertainty (m).")
@@ -78,8 +78,16 @@ class SafetyFisSettings(ServiceSettings):
         gt=0,
         allow_inf_nan=False,
         description="The fastest any point of the robot moves at full speed (k = 1), m/s: "
-        "while k rises within T_R the robot may approach this much faster per unit of k than "
-        "measured (the demo cell's task: 0.88 m/s). Set it to the robot's safety-rated limit.",
+        "S's robot terms assume no more, whatever k and the path do (the demo cell's task: "
+        "0.89 m/s). Set it to the robot's safety-rated speed limit.",
+    )
+    robot_max_acceleration_m_s2: float = Field(
+        MONITOR.robot_max_acceleration_m_s2,
+        gt=0,
+        allow_inf_nan=False,
+        description="The fastest any point's velocity changes along the robot's path at k = 1 "
+        "(m/s^2): how much faster than measured the robot may approach before it stops (the "
+        "demo cell's task: 3.7 m/s^2).",
     )
     measured_latency: bool = Field(
         False,

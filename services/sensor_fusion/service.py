@@ -497,6 +497,7 @@ class SensorFusion:
             cluster_id=result.closest_cluster_id, human_temperature_c=result.closest_temperature_c,
             tracked_point=tracked.position, tracked_velocity=tracked.velocity,
             tracked_covariance=tracked.covariance, robot_point_velocity=v_robot,
+            robot_applied_k=state.applied_k, robot_state_stamp_ns=state.stamp_ns,
         )  # fmt: skip
 
     # -- status -------------------------------------------------------------------------------

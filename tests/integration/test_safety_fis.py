@@ -32,7 +32,8 @@ def closest(seq: int, distance: float | None, approach_m_s: float = 0.0) -> Clos
         human_point=(d, 0.0, 0.6), robot_point=(0.0, 0.0, 0.6), distance_m=d, link_index=3,
         cluster_id=1, human_temperature_c=34.0, tracked_point=(d, 0.0, 0.6),
         tracked_velocity=np.array([-approach_m_s, 0.0, 0.0]), tracked_covariance=np.eye(6),
-        robot_point_velocity=np.zeros(3),
+        robot_point_velocity=np.zeros(3), robot_applied_k=1.0 if present else None,
+        robot_state_stamp_ns=now if present else None,
     )  # fmt: skip
 
 

@@ -330,7 +330,7 @@ def _robot_state(stamp_ns: int, q: np.ndarray, q_dot: np.ndarray) -> RobotState:
         k_override=1.0, k_watchdog=1.0, mode="full", override_age_s=0.01,
         override_source_stamp_ns=None, overrides_rejected=0, task_time_s=0.0, cycle=0,
         clock="realtime", stop_time_s=0.3, rise_rate_per_s=2.0,
-        watchdog_timeout_s=0.1,
+        control_period_s=0.008, watchdog_timeout_s=0.1,
     )  # fmt: skip
 
 

@@ -37,8 +37,10 @@ def test_a_scenario_is_the_same_for_the_same_seed_and_differs_for_another():
 
 def test_the_robot_runs_its_task_when_nobody_is_in_the_cell():
     # Before the worker appears (0.5 s) the robot is clear to move; the governor's rise
-    # takes it to full speed.
-    result = run_scenario(7, "fis", ScenarioConfig(duration_s=1.0, worker_delay_s=5.0))
+    # takes it to full speed. (Seed 7 may place a decoy 0.95 m from the robot, within nu*S
+    # at full speed, where the robot runs at k 0.99 until the detector has looked: none here.)
+    config = ScenarioConfig(duration_s=1.0, worker_delay_s=5.0, decoy_probability=0.0)
+    result = run_scenario(7, "fis", config)
     assert result.worker_present_s == 0.0 and result.stop_time_s <= 0.1
     assert result.series.k_applied[-1] == pytest.approx(1.0)
     assert result.separation_violations == 0 and result.contacts == 0
@@ -118,9 +120,11 @@ def test_the_floor_analysis_holds_s_at_its_floor_on_perception():
     measured = separation[np.isfinite(separation)]
     assert len(measured), "the worker is measured by perception"
     # No velocity terms: S is B + C + Z_S + Z_R, B larger only when the robot's own braking
-    # distance is.
-    floor = SeparationParameters().static_margin
-    assert np.all(measured >= floor - 1e-12) and np.median(measured) == pytest.approx(floor)
+    # travel may be: at most a stop from its top speed (1 m/s in T_S = 0.3 s, 0.15 m).
+    params = SeparationParameters()
+    floor, top = params.static_margin, params.static_margin - params.b + 0.15
+    assert np.all(measured >= floor - 1e-12) and np.all(measured <= top + 1e-12)
+    assert np.isclose(measured, floor).any() and np.isclose(measured, top).any()
     assert not np.allclose(result.series.distance, result.series.true_distance, equal_nan=True)
 
 

@@ -19,24 +19,27 @@ from services.sensor_fusion.tracking import ClosestPointTracker
 
 
 def _robot(stamp_s: float, stop_time_s: float, **kwargs) -> RobotStatus:
-    """A robot state at full speed (unless told): within T_R it goes no faster than measured,
-    give or take what k may change between the state and the capture."""
-    return RobotStatus(stamp_s, stop_time_s, **{"applied_k": 1.0, "rise_rate_per_s": 2.0,
+    """A robot state of the demo cell's bridge: k rises at 2/s, a 125 Hz control period."""
+    return RobotStatus(stamp_s, stop_time_s, **{"rise_rate_per_s": 2.0, "control_period_s": 0.008,
                                                 **kwargs})  # fmt: skip
 
 
 ROBOT = _robot(stamp_s=10.0, stop_time_s=0.3)
+# A robot whose path hardly speeds up: S's robot terms are the measured speed's, over T_R and
+# a control period (the ISO examples' figures, give or take 8 ms of v_R).
+STEADY = {"robot_max_acceleration_m_s2": 1e-9}
 
 
 def _closest(distance=1.0, v_h=(0.0, 0.0, 0.0), v_r=(0.0, 0.0, 0.0), temperature=34.0,
-             capture_s=9.98, velocity_sigma=0.1):  # fmt: skip
+             capture_s=9.98, velocity_sigma=0.1, robot_k=1.0):  # fmt: skip
     # The human on the x axis at `distance` from the robot point at the origin, on a track
-    # that has measured their velocity (a standard deviation of 0.1 m/s).
+    # that has measured their velocity (a standard deviation of 0.1 m/s), the robot at
+    # `robot_k` in the state of the capture.
     return ClosestMeasurement(
         capture_s=capture_s, present=True, distance_m=distance,
         human_point=np.array([distance, 0.0, 0.0]), human_velocity=np.array(v_h, float),
         robot_point=np.zeros(3), robot_velocity=np.array(v_r, float), temperature_c=temperature,
-        human_velocity_sigma=velocity_sigma,
+        human_velocity_sigma=velocity_sigma, robot_k=robot_k, robot_state_s=capture_s,
     )  # fmt: skip
 
 
@@ -109,7 +112,7 @@ def test_a_far_cluster_seen_while_the_near_person_is_hidden_does_not_end_the_hol
 
 
 def test_someone_nearer_seen_while_the_person_is_lost_does_not_end_the_hold():
-    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0, **STEADY))
     coming = _closest(distance=0.6, v_h=(-2.0, 0.0, 0.0), capture_s=9.98)
     assert monitor.decide(coming, ROBOT, 10.0).k == 0.0
     # Gone for two frames, then someone standing 0.5 m away: as near as the person could
@@ -274,52 +277,56 @@ def test_the_lost_person_hold_reason_names_where_the_person_was():
 
 
 def test_constant_mode_is_the_iso_baseline():
-    monitor = SafetyMonitor(MonitorConfig(mode="constant"))
-    # Robot moving towards the human at 0.5 m/s at full speed (the robot state of the
-    # capture), the ISO example's figures: S ~ 1.20 m.
-    decision = monitor.decide(_closest(distance=1.5, v_r=(0.5, 0, 0), capture_s=10.0), ROBOT,
-                              10.0)  # fmt: skip
-    assert decision.terms.s == pytest.approx(1.198, abs=1e-3)
+    monitor = SafetyMonitor(MonitorConfig(mode="constant", **STEADY))
+    # Robot moving towards the human at 0.5 m/s on a steady path at full speed, the ISO
+    # example's figures: S ~ 1.20 m (and 4 mm for the control period).
+    closest = _closest(distance=1.5, v_r=(0.5, 0, 0))
+    decision = monitor.decide(closest, ROBOT, 10.0)
+    assert decision.terms.s == pytest.approx(1.198 + 0.5 * 0.008, abs=1e-3)
     assert 0.0 < decision.k < 1.0 and decision.mode == "constant"
-    fresh = SafetyMonitor(MonitorConfig(mode="constant"))
+    fresh = SafetyMonitor(MonitorConfig(mode="constant", **STEADY))
     assert fresh.decide(_closest(distance=1.1, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 0.0
-    fresh = SafetyMonitor(MonitorConfig(mode="constant"))
+    fresh = SafetyMonitor(MonitorConfig(mode="constant", **STEADY))
     assert fresh.decide(_closest(distance=2.5, v_r=(0.5, 0, 0)), ROBOT, 10.0).k == 1.0
 
 
-def test_s_covers_the_robot_speeding_up_within_t_r():
-    # The ISO example, but the robot at k = 0.5 with the governor free to raise k by 2 per
-    # second: within T_R = 0.15 s k rises by up to 0.3, and the approach speed by up to
-    # 0.3 x 1.0 m/s (the robot's top speed), 0.15 m/s on average over T_R.
-    closest = _closest(distance=1.5, v_r=(0.5, 0, 0), capture_s=10.0)
-    rising = SafetyMonitor(MonitorConfig(mode="constant")).decide(
-        closest, _robot(10.0, 0.3, applied_k=0.5), 10.0
+def test_s_covers_the_robot_speeding_up_before_it_stops():
+    def terms(closest, **config):
+        return (
+            SafetyMonitor(MonitorConfig(mode="constant", **config))
+            .decide(closest, ROBOT, 10.0)
+            .terms
+        )
+
+    steady = terms(_closest(distance=1.5, v_r=(0.5, 0, 0)), **STEADY)
+    # At k = 0.5, the governor free to raise k by 2/s, a period (8 ms) at a time: within T_R
+    # and a control period (0.158 s) k rises by up to 0.016 + 0.316, and the speed by up to
+    # that times the 1 m/s (0.5 / 0.5) of its path; the stop brakes from k 0.832.
+    rising = terms(_closest(distance=1.5, v_r=(0.5, 0, 0), robot_k=0.5), **STEADY)
+    travel = 0.5 * 0.158 + 0.016 * 0.158 + 2.0 * 0.158**2 / 2
+    assert rising.v_r * rising.t_r == pytest.approx(travel, rel=0.01)
+    assert rising.b == pytest.approx(1.0 * 0.832**2 * 0.3 / 2, rel=1e-3)
+    assert rising.s > steady.s + 0.04
+    # Its path speeding up at 4 m/s^2 (the default): by the end of the stop the path may
+    # be at its 1 m/s top speed, so B is the stop from full speed.
+    accelerating = terms(_closest(distance=1.5, v_r=(0.5, 0, 0)))
+    assert accelerating.b == pytest.approx(1.0 * 0.3 / 2)
+    assert accelerating.v_r * accelerating.t_r == pytest.approx(
+        0.5 * 0.158 + 4.0 * 0.158**2 / 2, rel=0.03
     )
-    assert rising.terms.v_r == pytest.approx(0.5 + 0.15)
-    assert rising.terms.b == pytest.approx((0.5 + 0.3) * 0.3 / 2)  # braking from 0.8 m/s
-    assert rising.terms.s == pytest.approx(1.198 + 0.15 * 0.15 + 0.045, abs=1e-3)
-    # Near full speed k can rise only to 1: by 0.1 in the first 0.05 s of T_R.
-    near_full = SafetyMonitor(MonitorConfig(mode="constant")).decide(
-        closest, _robot(10.0, 0.3, applied_k=0.9), 10.0
-    )
-    assert near_full.terms.v_r == pytest.approx(0.5 + 0.1 * (0.15 - 0.025) / 0.15)
-    # A robot state that says nothing of k or its rise: the robot may reach full speed at once.
-    unknown = SafetyMonitor(MonitorConfig(mode="constant")).decide(
-        closest, RobotStatus(10.0, 0.3), 10.0
-    )
-    assert unknown.terms.v_r == pytest.approx(1.5)
-    assert unknown.terms.b == pytest.approx(1.5 * 0.3 / 2)
-    # Between a state at 10.02 s and the capture at 10.0 s, k may have fallen from 1 at the
-    # braking rate (1 / 0.3 s): the robot may have been at k = 0.933 at the capture.
-    later = SafetyMonitor(MonitorConfig(mode="constant")).decide(closest, _robot(10.02, 0.3), 10.02)
-    headroom = 0.02 / 0.3
-    assert later.terms.v_r == pytest.approx(0.5 + headroom * (0.15 - headroom / 4) / 0.15)
+    # A state that says nothing of k: top speed throughout.
+    unknown = terms(_closest(distance=1.5, v_r=(0.5, 0, 0), robot_k=None))
+    assert unknown.v_r * unknown.t_r == pytest.approx(0.158) and unknown.b == pytest.approx(0.15)
+    # A state 20 ms after the capture: the robot may have been at top speed until then.
+    later = replace(_closest(distance=1.5, v_r=(0.5, 0, 0)), robot_state_s=10.0)
+    travel = terms(later, **STEADY).v_r * 0.15
+    assert travel == pytest.approx(0.02 * 1.0 + (0.158 - 0.02) * 0.5, rel=1e-3)
 
 
-@pytest.mark.parametrize("applied_k", [math.nan, -0.1, 1.5])
-def test_an_applied_k_out_of_range_stops_the_robot(applied_k):
-    decision = SafetyMonitor().decide(_closest(), _robot(10.0, 0.3, applied_k=applied_k), 10.0)
-    assert decision.k == 0.0 and "applied k" in decision.reason
+@pytest.mark.parametrize("robot_k", [math.nan, -0.1, 1.5])
+def test_a_robot_k_out_of_range_stops_the_robot(robot_k):
+    decision = SafetyMonitor().decide(_closest(robot_k=robot_k), ROBOT, 10.0)
+    assert decision.k == 0.0 and "k must lie in [0, 1]" in decision.reason
 
 
 @pytest.mark.parametrize("sigma", [1.6, math.inf, math.nan])
@@ -331,7 +338,8 @@ def test_a_new_track_takes_the_iso_speed_not_a_speed_of_0(sigma):
     assert new.mode == "fis" and new.terms.s == pytest.approx(iso.terms.s)
     assert new.terms.v_h == pytest.approx(1.6) and new.terms.alpha == 1.0 and new.k == 0.0
     assert "human speed not yet tracked" in new.reason
-    tracked = SafetyMonitor().decide(_closest(distance=0.9, velocity_sigma=0.75), ROBOT, 10.0)
+    steady = SafetyMonitor(MonitorConfig(**STEADY))
+    tracked = steady.decide(_closest(distance=0.9, velocity_sigma=0.75), ROBOT, 10.0)
     assert tracked.terms.s < 0.5 and tracked.k == 1.0 and "tracked" not in tracked.reason
 
 
@@ -375,7 +383,10 @@ def test_the_override_never_exceeds_what_the_inputs_allow():
             assert 0.0 <= decision.k <= 1.0
             if decision.distance_m <= terms.s:
                 assert decision.k == 0.0
-            assert terms.b >= terms.v_r * terms.t_s / 2 - 1e-12
+            # B holds the braking from the measured approach speed at least.
+            v_r = float(closest.robot_velocity @ closest.human_point) / closest.distance_m
+            assert terms.b >= v_r * terms.t_s / 2 - 1e-12
+            assert terms.v_r * terms.t_r >= v_r * (terms.t_r + 0.008) - 1e-12
             assert terms.t_s >= 0.3
 
 
@@ -397,7 +408,7 @@ def test_measured_latency_raises_the_reaction_time_never_lowers_it():
 
 
 def test_a_predicted_reach_into_the_robots_path_slows_it_before_the_hand_arrives():
-    monitor = SafetyMonitor()
+    monitor = SafetyMonitor(MonitorConfig(**STEADY))
     # The robot about to place into box 1 (0.45, 0.0): its spheres over the box's opening.
     over_box = np.array([[0.45, 0.0, 0.38, 0.05], [0.3, 0.0, 0.6, 0.08]])
     robot = _robot(10.0, 0.3, spheres_ahead=over_box)

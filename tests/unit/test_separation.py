@@ -11,12 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.safety_fis.separation import (
+    RobotLimits,
     SeparationParameters,
     SeparationTerms,
     approach_speeds,
     constant_separation,
     protective_separation,
-    robot_approach_over,
+    robot_travel,
     speed_override,
     speed_override_array,
 )
@@ -363,42 +364,107 @@ def test_s_is_at_least_the_static_margin_and_grows_with_alpha(v_h, v_r, alpha_lo
     assert high.warning == pytest.approx(NU * high.s)
 
 
-@settings(max_examples=300, deadline=None)
+LIMITS = RobotLimits(max_speed=1.0, max_acceleration=4.0, rise_rate_per_s=2.0, stop_time_s=0.3)
+
+
+def _simulated_travel(k0, g0, acceleration, speed_up, window_s, limits, lead_s=0.0):
+    """A robot at k0 on a path of nominal speed g0 (per unit of k) at a state `lead_s` after
+    the capture: k rising at `speed_up` times the rate to 1, the path's speed changing at
+    `acceleration`, then a stop at 1 / T_S. Its travel over the window and over the stop."""
+    dt = 1e-5
+    t = np.arange(0.0, window_s - lead_s, dt)
+    k = np.minimum(1.0, k0 + speed_up * limits.rise_rate_per_s * t)
+    s = np.concatenate([[0.0], np.cumsum(k[:-1]) * dt])
+    g = np.clip(g0 + acceleration * s, -limits.max_speed, limits.max_speed)
+    reaction = float(np.sum(k * g) * dt)
+    k_end, s_end = float(k[-1]), float(s[-1])
+    stop = np.arange(0.0, k_end * limits.stop_time_s, dt)
+    k_stop = k_end - stop / limits.stop_time_s
+    s_stop = s_end + np.concatenate([[0.0], np.cumsum(k_stop[:-1]) * dt])
+    g_stop = np.clip(g0 + acceleration * s_stop, -limits.max_speed, limits.max_speed)
+    return reaction, float(np.sum(k_stop * g_stop) * dt)
+
+
+@settings(max_examples=150, deadline=None)
 @given(
-    v_r=st.floats(-2.0, 2.0),
-    applied=st.floats(0.0, 1.0),
-    rate=st.floats(0.1, 50.0),
-    max_speed=st.floats(0.1, 3.0),
-    t_r=st.floats(0.01, 0.5),
+    k0=st.floats(0.0, 1.0),
+    g0=st.floats(-1.0, 1.0),
+    acceleration=st.floats(-4.0, 4.0),
+    speed_up=st.floats(0.0, 1.0),
+    window_s=st.floats(0.02, 0.4),
 )
-def test_robot_approach_over_bounds_a_simulated_rise(v_r, applied, rate, max_speed, t_r):
-    # The robot at k = `applied` approaching at v_r (so v_r / applied per unit of k, which is
-    # at most max_speed), k rising at `rate` to 1: its mean and final speeds over T_R.
-    per_k = v_r / applied if applied > 0.01 else math.copysign(max_speed, v_r)
-    per_k = max(-max_speed, min(max_speed, per_k))
-    times = np.linspace(0.0, t_r, 2001)
-    speeds = np.minimum(1.0, applied + rate * times) * per_k + (v_r - applied * per_k)
-    bound = robot_approach_over(v_r, 1.0 - applied, rate, max_speed, t_r)
-    assert bound.final >= speeds[-1] - 1e-9
-    assert bound.mean >= np.trapezoid(speeds, times) / t_r - 1e-6
-    assert bound.mean <= bound.final + 1e-12 and bound.mean >= v_r
+def test_robot_travel_bounds_a_simulated_robot(k0, g0, acceleration, speed_up, window_s):
+    reaction, braking = _simulated_travel(k0, g0, acceleration, speed_up, window_s, LIMITS)
+    bound = robot_travel(k0 * g0, k0, 0.0, window_s, LIMITS)
+    assert bound.reaction >= reaction - 1e-4
+    assert bound.braking >= braking - 1e-4
 
 
-def test_robot_approach_over_at_full_speed_and_from_a_stop():
-    assert robot_approach_over(0.4, 0.0, 2.0, 1.0, 0.15) == (0.4, 0.4)
-    # From a stop at 2/s: k reaches 0.3 by the end of T_R, 0.15 on average.
-    stopped = robot_approach_over(0.0, 1.0, 2.0, 1.0, 0.15)
-    assert stopped.mean == pytest.approx(0.15) and stopped.final == pytest.approx(0.3)
+def test_robot_travel_is_the_measured_speed_on_a_steady_path_at_full_speed():
+    steady = RobotLimits(1.0, 1e-12, 2.0, 0.3)
+    travel = robot_travel(0.5, 1.0, 0.0, 0.15, steady)
+    assert travel.reaction == pytest.approx(0.5 * 0.15) and travel.braking == pytest.approx(0.075)
+    # The worst case is reached: k rising at its rate, the path at its top acceleration.
+    reaction, braking = _simulated_travel(0.5, 0.4, 4.0, 1.0, 0.158, LIMITS)
+    bound = robot_travel(0.2, 0.5, 0.0, 0.158, LIMITS)
+    assert bound.reaction == pytest.approx(reaction, rel=0.05)
+    assert bound.braking == pytest.approx(braking, rel=0.05)
+
+
+def test_robot_travel_from_states_before_and_after_the_capture():
+    steady = RobotLimits(1.0, 1e-12, 2.0, 0.3)
+    # 30 ms before: the robot rises for 30 ms more before the window ends.
+    before = robot_travel(0.0, 0.0, -0.03, 0.15, steady)
+    assert before.reaction == pytest.approx(_simulated_travel(0, 1, 0, 1, 0.15, steady, -0.03)[0],
+                                            rel=0.05)  # fmt: skip
+    assert before.reaction > robot_travel(0.0, 0.0, 0.0, 0.15, steady).reaction
+    # 30 ms after: until the state, the robot may have been at top speed.
+    after = robot_travel(0.0, 0.0, 0.03, 0.15, steady)
+    assert after.reaction >= 0.03 * 1.0
+    # A state from after the window: top speed throughout.
+    assert robot_travel(0.0, 0.0, 0.2, 0.15, steady) == (0.15, 0.15)
+
+
+def test_robot_travel_when_k_says_less_than_the_speed():
+    # Unknown k, or a speed above what k allows (k or the limit is wrong): the robot may be
+    # at full speed, as fast as measured if that is above its limit.
+    assert robot_travel(0.3, None, 0.0, 0.15, LIMITS) == pytest.approx((0.15, 0.15))
+    assert robot_travel(0.8, 0.5, 0.0, 0.15, LIMITS) == pytest.approx((0.15, 0.15))
+    assert robot_travel(1.4, 1.0, 0.0, 0.15, LIMITS) == pytest.approx((0.21, 0.21))
     # Any k at once (no rise rate known): full speed from the start.
-    assert robot_approach_over(0.0, 1.0, math.inf, 1.0, 0.15) == (1.0, 1.0)
-    assert robot_approach_over(0.2, 1.0, 2.0, 1.0, 0.0) == (0.2, 0.2)
+    at_once = RobotLimits(1.0, 1e-12, math.inf, 0.3)
+    assert robot_travel(0.0, 0.0, 0.0, 0.15, at_once) == pytest.approx((0.15, 0.15))
 
 
 @pytest.mark.parametrize(
     "arguments",
-    [(math.nan, 1.0, 2.0, 1.0, 0.15), (0.0, -0.1, 2.0, 1.0, 0.15), (0.0, 1.0, 0.0, 1.0, 0.15),
-     (0.0, 1.0, math.nan, 1.0, 0.15), (0.0, 1.0, 2.0, math.inf, 0.15)],
+    [(math.nan, 1.0, 0.0, 0.15), (0.0, -0.1, 0.0, 0.15), (0.0, math.nan, 0.0, 0.15),
+     (0.0, 1.0, math.inf, 0.15), (0.0, 1.0, 0.0, -0.1)],
 )  # fmt: skip
-def test_robot_approach_over_rejects_invalid_input(arguments):
+def test_robot_travel_rejects_invalid_input(arguments):
     with pytest.raises(ValueError):
-        robot_approach_over(*arguments)
+        robot_travel(*arguments, LIMITS)
+
+
+@pytest.mark.parametrize(
+    "field", ["max_speed", "max_acceleration", "rise_rate_per_s", "stop_time_s"]
+)
+def test_robot_limits_must_be_positive(field):
+    with pytest.raises(ValueError):
+        dataclasses.replace(LIMITS, **{field: 0.0})
+
+
+@pytest.mark.parametrize("k0", [0.0, 0.3, 0.9])
+def test_robot_travel_bounds_the_governors_steps(k0):
+    # The bridge's governor raises k once a period and the robot moves at it for the
+    # whole period: a period ahead of a continuous rise.
+    from services.robot_bridge.speed_governor import SpeedGovernor
+
+    period, window = 0.008, 0.16  # T_R 0.152 s and a period: 20 periods
+    limits = RobotLimits(1.0, 1e-12, 2.0, 0.3, control_period_s=period)
+    governor = SpeedGovernor(0.3, 2.0, initial_k=k0)
+    ks = [governor.step(1.0, 1.0, period) for _ in range(round(window / period))]
+    travel = sum(k * 1.0 * period for k in ks)  # a path at 1 m/s per unit of k
+    bound = robot_travel(k0 * 1.0, k0, 0.0, window, limits)
+    assert bound.reaction >= travel - 1e-12
+    assert bound.reaction <= travel + 0.01

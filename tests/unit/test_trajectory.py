@@ -282,19 +282,27 @@ def test_simulated_controller_starts_still_and_counts_cycles(robot, task):
     assert controller.speed_override == 1.0
 
 
-def test_the_demo_task_keeps_every_robot_point_below_the_fis_top_speed():
-    # The safety FIS bounds how much faster the robot may approach within T_R by this top
-    # speed; the demo cell's task must not exceed it anywhere on a link sphere's surface.
+def test_the_demo_task_keeps_every_robot_point_within_the_fis_limits():
+    # The safety FIS bounds how much faster the robot may approach before it stops by a top
+    # speed and acceleration of any point at k = 1; the demo cell's task must keep within
+    # them everywhere on the link spheres' surfaces.
     from services.safety_fis.monitor import MonitorConfig
 
     model = sia5d()
     task = default_sia5d_task(model)
     offsets = np.vstack([np.zeros(3), np.eye(3), -np.eye(3)])
-    fastest = 0.0
-    for tau in np.linspace(0.0, task.period, 400, endpoint=False):
-        q, dq_dtau = task.evaluate(tau)
-        centres, radii, links = model.link_spheres(q)
-        points = (centres[:, None, :] + offsets * radii[:, None, None]).reshape(-1, 3)
-        jacobians = model.point_jacobian(q, np.repeat(links, len(offsets)), points)
-        fastest = max(fastest, float(np.linalg.norm(jacobians @ dq_dtau, axis=-1).max()))
-    assert 0.5 < fastest < MonitorConfig().robot_max_speed_m_s
+
+    def surface(tau: float) -> np.ndarray:
+        centres, radii, _ = model.link_spheres(task.evaluate(tau)[0])
+        return (centres[:, None, :] + offsets * radii[:, None, None]).reshape(-1, 3)
+
+    h = 1e-3
+    fastest = steepest = 0.0
+    for tau in np.linspace(0.0, task.period, 600, endpoint=False):
+        before, now, after = surface(tau - h), surface(tau), surface(tau + h)
+        fastest = max(fastest, float(np.linalg.norm(after - before, axis=1).max()) / (2 * h))
+        change = np.linalg.norm(after - 2 * now + before, axis=1).max() / h**2
+        steepest = max(steepest, float(change))
+    config = MonitorConfig()
+    assert 0.5 < fastest < config.robot_max_speed_m_s
+    assert 1.0 < steepest < config.robot_max_acceleration_m_s2

@@ -197,7 +197,7 @@ class ClosedLoop:
         return ClosestMeasurement(
             capture_s, True, max(0.0, pair.distance_m), tracked.position, tracked.velocity,
             pair.robot_point, v_robot, perception.closest_temperature_c,
-            velocity_sigma(tracked.covariance),
+            velocity_sigma(tracked.covariance), self.governor.applied, capture_s,
         )  # fmt: skip
 
     def advance(self, t0: float, t1: float) -> None:
@@ -254,8 +254,8 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
                 frames.depth_mm, np.column_stack([centres, radii]), links, t,
                 frames.temperature_c["thermal"],
             )  # fmt: skip
-            robot = RobotStatus(t, config.stop_time_s, applied_k=loop.governor.applied,
-                                rise_rate_per_s=config.rise_rate_per_s)  # fmt: skip
+            robot = RobotStatus(t, config.stop_time_s, rise_rate_per_s=config.rise_rate_per_s,
+                                control_period_s=1.0 / config.control_rate_hz)  # fmt: skip
             decision = loop.monitor.decide(loop.measurement(perception, q, q_dot, t), robot, t)
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
