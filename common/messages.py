@@ -197,11 +197,27 @@ class ClosestPoints(Message):
     # stamp (None without a person), for how much faster the robot may go than it went.
     robot_applied_k: Probability | None = None
     robot_state_stamp_ns: Stamp | None = None
+    # Every link sphere's distance to its nearest human point beyond distance_m (m), and its
+    # approach speed towards that point (m/s): another sphere may come nearer faster. Empty
+    # without a person.
+    sphere_gaps_m: Annotated[np.ndarray, ArraySpec("f8", (None,), "m")] = Field(
+        default_factory=lambda: np.zeros(0)
+    )
+    sphere_approach_m_s: Annotated[np.ndarray, ArraySpec("f8", (None,), "m/s")] = Field(
+        default_factory=lambda: np.zeros(0)
+    )
 
     @model_validator(mode="after")
     def _robot_state_known(self):
-        if self.present and (self.robot_applied_k is None or self.robot_state_stamp_ns is None):
+        if not self.present:
+            return self
+        if self.robot_applied_k is None or self.robot_state_stamp_ns is None:
             raise ValueError("a closest pair needs the robot state it was measured with")
+        gaps, speeds = self.sphere_gaps_m, self.sphere_approach_m_s
+        if gaps.shape != speeds.shape or len(gaps) == 0:
+            raise ValueError("a closest pair needs every sphere's gap and approach speed")
+        if gaps.min() < -1e-6:
+            raise ValueError("a sphere nearer than the closest pair")
         return self
 
 

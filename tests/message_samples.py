@@ -85,6 +85,8 @@ def all_samples() -> list[m.Message]:
             robot_point_velocity=np.zeros(3),
             robot_applied_k=0.5,
             robot_state_stamp_ns=HEADER["source_stamp_ns"],
+            sphere_gaps_m=np.array([0.0, 0.3]),
+            sphere_approach_m_s=np.array([0.0, 0.1]),
         ),
         m.RegionPrediction(
             **HEADER,

@@ -138,6 +138,10 @@ class ClosestMeasurement:
     # Unknown k (the default) counts as a robot that may be at full speed on any path.
     robot_k: float | None = None
     robot_state_s: float | None = None
+    # Every link sphere's distance to its nearest human point beyond `distance_m` and its
+    # approach speed towards it (empty: the closest point alone).
+    sphere_gaps: FloatArray = field(default_factory=lambda: np.zeros(0))
+    sphere_approach: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 def velocity_sigma(covariance: ArrayLike) -> float:
@@ -467,7 +471,10 @@ class SafetyMonitor:
                              robot.rise_rate_per_s, t_s, robot.control_period_s)  # fmt: skip
         state_s = closest.robot_state_s
         lead = state_s - closest.capture_s if state_s is not None else 0.0
-        travel = robot_travel(v_r, closest.robot_k, lead, t_r + robot.control_period_s, limits)
+        speeds = np.concatenate([[v_r], np.asarray(closest.sphere_approach, dtype=float)])
+        gaps = np.concatenate([[0.0], np.asarray(closest.sphere_gaps, dtype=float)])
+        window = t_r + robot.control_period_s
+        travel = robot_travel(speeds, closest.robot_k, lead, window, limits, gaps)
         params = replace(base, t_r=t_r, t_s=t_s, b=max(base.b, travel.braking))
         return params, travel.reaction / t_r
 

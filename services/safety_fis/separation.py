@@ -132,46 +132,69 @@ _SAMPLES = 32
 
 
 def robot_travel(
-    v_r: float, k: float | None, state_lead_s: float, window_s: float, limits: RobotLimits
+    v_r: ArrayLike,
+    k: float | None,
+    state_lead_s: float,
+    window_s: float,
+    limits: RobotLimits,
+    gaps: ArrayLike | None = None,
 ) -> RobotTravel:
-    """Upper bounds of the robot point's travel towards the human over `window_s` from the
-    capture, then over its stop (ISO/TS 15066 integrates v_R over T_R and the stop; the
+    """Upper bounds of how far the robot may come towards the human over `window_s` from
+    the capture, then over its stop (ISO/TS 15066 integrates v_R over T_R and the stop; the
     speed measured at one instant holds only while neither k nor the path speeds up).
 
-    `v_r` is the approach speed measured at a robot state whose k is `k` (None: unknown),
-    stamped `state_lead_s` after the capture (negative: before). The robot moves at k times
-    its path's nominal speed g: g per unit of k is v_r / k, changes by at most
-    `max_acceleration` per second of nominal time and never exceeds `max_speed`, while k
-    rises at most at the rise rate, to 1. A speed above what k allows (k * `max_speed`)
-    says k or the limit is wrong: then k may be 1 and the top speed is the one measured.
-    Between the capture and a later state the robot may have been faster (braking, or
-    stopped at once by a fault since): there, the top speed.
+    `v_r` is the approach speed of a robot point, or of several (its link spheres, each
+    towards its nearest human point, `gaps` further away than the closest: default 0),
+    measured at a robot state whose k is `k` (None: unknown), stamped `state_lead_s` after
+    the capture (negative: before). The robot moves at k times its path's nominal speed g:
+    g per unit of k is v_r / k, changes by at most `max_acceleration` per second of nominal
+    time and never exceeds `max_speed`, while k rises at most at the rise rate, to 1. A
+    speed above what k allows (k * `max_speed`) says k or the limit is wrong: then k may be
+    1 and the top speed is the one measured. Between the capture and a later state the robot
+    may have been faster (braking, or stopped at once by a fault since): there, the top
+    speed. Of several points, the one that may come nearest counts: the reaction travel is
+    the most any makes up on its gap, and reaction plus braking the most any makes up in all.
     """
-    v_r, lead = _finite(v_r, "v_r"), _finite(state_lead_s, "state_lead_s")
+    speeds = np.atleast_1d(np.asarray(v_r, dtype=np.float64))
+    gaps = np.zeros_like(speeds) if gaps is None else np.asarray(gaps, dtype=np.float64)
+    lead = _finite(state_lead_s, "state_lead_s")
+    if gaps.shape != speeds.shape or not (np.isfinite(speeds).all() and np.isfinite(gaps).all()):
+        raise ValueError("approach speeds and gaps must be finite, one gap per speed")
     if not (math.isfinite(window_s) and window_s >= 0.0):
         raise ValueError(f"window_s must be finite and >= 0, got {window_s}")
     if k is not None and not (math.isfinite(k) and 0.0 <= k <= 1.0):
         raise ValueError(f"k must lie in [0, 1], got {k}")
-    top = max(limits.max_speed, v_r)  # a robot measured faster than its limit: as measured
-    if k is None or v_r > k * limits.max_speed:  # k unknown, or slower than the robot goes
-        k0, g0 = 1.0, top
-    elif k < _K_MEASURABLE:
-        k0, g0 = k, top
-    else:
-        k0, g0 = k, max(v_r / k, -top)
+    reaction, braking = _point_travel(speeds, k, lead, window_s, limits)
+    made_up = float(np.max(reaction - gaps, initial=0.0))
+    in_all = float(np.max(reaction + braking - gaps, initial=0.0))
+    return RobotTravel(made_up, max(in_all - made_up, 0.0))
+
+
+def _point_travel(
+    speeds: FloatArray, k: float | None, lead: float, window_s: float, limits: RobotLimits
+) -> tuple[FloatArray, FloatArray]:
+    """Each point's reaction and braking travel bound (see `robot_travel`)."""
+    top = np.maximum(limits.max_speed, speeds)  # measured faster than its limit: as measured
+    known = 0.0 if k is None else k
+    unknown = (k is None) | (speeds > known * limits.max_speed)  # or slower than it goes
+    per_k = speeds / known if known >= _K_MEASURABLE else top
+    g0 = np.where(unknown | (known < _K_MEASURABLE), top, np.maximum(per_k, -top))
     if lead >= window_s:  # a state from after the window says nothing of it
-        return RobotTravel(top * window_s, top * limits.stop_time_s / 2.0)
+        return top * window_s, top * limits.stop_time_s / 2.0
     unseen = max(lead, 0.0)  # capture to a later state
     start, end = max(-lead, 0.0), window_s - lead  # the rest, from the state on
     taus = np.linspace(start, end, _SAMPLES + 1)
-    k_hi, progress = _k_bound(k0, limits.rise_rate_per_s, limits.control_period_s, taus)
-    speeds = k_hi * np.clip(g0 + limits.max_acceleration * progress, 0.0, top)
+    k_known, progress_known = _k_bound(known, limits.rise_rate_per_s, limits.control_period_s,
+                                       taus)  # fmt: skip
+    k_hi = np.where(unknown[:, None], 1.0, k_known)
+    progress = np.where(unknown[:, None], taus, progress_known)
+    along = k_hi * np.clip(g0[:, None] + limits.max_acceleration * progress, 0.0, top[:, None])
     # Both factors only grow with tau: the right sums bound the integral from above.
-    reaction = top * unseen + float(speeds[1:].sum()) * (end - start) / _SAMPLES
-    k_end, progress_end = float(k_hi[-1]), float(progress[-1])
+    reaction = top * unseen + along[:, 1:].sum(axis=1) * (end - start) / _SAMPLES
+    k_end, progress_end = k_hi[:, -1], progress[:, -1]
     stop_progress = k_end * k_end * limits.stop_time_s / 2.0  # nominal time while braking
-    g_stop = min(max(g0 + limits.max_acceleration * (progress_end + stop_progress), 0.0), top)
-    return RobotTravel(reaction, g_stop * stop_progress)
+    g_stop = np.clip(g0 + limits.max_acceleration * (progress_end + stop_progress), 0.0, top)
+    return reaction, g_stop * stop_progress
 
 
 def _k_bound(

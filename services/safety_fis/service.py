@@ -81,6 +81,8 @@ def measurement(message: ClosestPoints) -> ClosestMeasurement:
         human_velocity_sigma=velocity_sigma(message.tracked_covariance),
         robot_k=message.robot_applied_k,
         robot_state_s=None if stamp is None else stamp / 1e9,
+        sphere_gaps=np.asarray(message.sphere_gaps_m),
+        sphere_approach=np.asarray(message.sphere_approach_m_s),
     )  # fmt: skip
 
 

@@ -3,12 +3,14 @@
 Consumes the points of one human cluster (cell frame) and the robot's link spheres
 (`RobotState.link_spheres`, rows x, y, z, radius, with the link index of each); produces the
 distance, the human point, the nearest point on the robot's surface, the robot link and the
-index of the human point (to look up its temperature). Pure numpy.
+index of the human point (to look up its temperature), and for every sphere its own distance
+to its nearest human point and that point (another sphere may come nearer faster). Pure
+numpy.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +27,17 @@ class ClosestPair:
     link_index: int
     point_index: int
     sphere_index: int
+    sphere_gaps: NDArray[np.float64]  # (N,) each sphere's surface to its nearest point
+    sphere_nearest: NDArray[np.float64]  # (N, 3) that point
+
+    def nearer(self, other: ClosestPair) -> ClosestPair:
+        """This pair, its spheres' gaps and nearest points over both pairs' points."""
+        take = other.sphere_gaps < self.sphere_gaps
+        return replace(
+            self,
+            sphere_gaps=np.where(take, other.sphere_gaps, self.sphere_gaps),
+            sphere_nearest=np.where(take[:, None], other.sphere_nearest, self.sphere_nearest),
+        )
 
 
 def closest_pair(
@@ -38,16 +51,24 @@ def closest_pair(
     centres, radii = spheres[:, :3], spheres[:, 3]
     centre_sq = (centres**2).sum(axis=1)
     best = (np.inf, -1, -1)
+    nearest_index = np.zeros(len(spheres), dtype=np.int64)
+    nearest_gap = np.full(len(spheres), np.inf)
     for start in range(0, len(points), _BLOCK):
         block = points[start : start + _BLOCK]
         # |p - c|^2 expanded: one matrix product instead of a (P, N, 3) difference array.
         squared = (block**2).sum(axis=1)[:, None] - 2.0 * (block @ centres.T) + centre_sq
         gaps = np.sqrt(np.maximum(squared, 0.0)) - radii
+        rows = np.argmin(gaps, axis=0)
+        block_best = gaps[rows, np.arange(len(spheres))]
+        better = block_best < nearest_gap
+        nearest_gap[better], nearest_index[better] = block_best[better], start + rows[better]
         flat = int(np.argmin(gaps))
         i, j = divmod(flat, len(spheres))
         if gaps[i, j] < best[0]:
             best = (float(gaps[i, j]), start + i, j)
     _, i, j = best
+    nearest = points[nearest_index]
+    sphere_gaps = np.linalg.norm(nearest - centres, axis=1) - radii  # free of the rounding
     human = points[i]
     # The winner's distance exactly, free of the expansion's rounding.
     distance = float(np.linalg.norm(human - centres[j]) - radii[j])
@@ -56,4 +77,5 @@ def closest_pair(
     # A point at a sphere's centre has no direction to it: any surface point is as close.
     unit = direction / norm if norm > 1e-12 else np.array([1.0, 0.0, 0.0])
     robot = centres[j] + radii[j] * unit
-    return ClosestPair(distance, human.copy(), robot, int(sphere_link[j]), i, j)
+    return ClosestPair(distance, human.copy(), robot, int(sphere_link[j]), i, j, sphere_gaps,
+                       nearest)  # fmt: skip

@@ -242,5 +242,7 @@ class PerceptionPipeline:
             if pair is None or (cluster.label == "not_person" and pair.distance_m > decoy_guard_m):
                 continue
             if best is None or pair.distance_m < best.distance_m:
-                best, owner = pair, cluster
+                best, owner = (pair if best is None else pair.nearer(best)), cluster
+            else:
+                best = best.nearer(pair)
         return best, owner

@@ -52,7 +52,7 @@ from services.sensor_fusion.pipeline import (
 )
 from services.sensor_fusion.segmentation import BackgroundModel, unseen_background_fraction
 from services.sensor_fusion.settings import SensorFusionSettings
-from services.sensor_fusion.tracking import robot_point_velocity
+from services.sensor_fusion.tracking import robot_point_velocity, sphere_approach_speeds
 from services.sensor_fusion.validation import VerdictBook
 
 log = logging.getLogger(__name__)
@@ -70,6 +70,7 @@ INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
 class RobotAtCapture:
     state: RobotState
     q: np.ndarray  # the state's joints moved on to the capture
+    spheres: np.ndarray  # the link spheres (N, 4) there
 
 
 class SensorFusion:
@@ -398,7 +399,7 @@ class SensorFusion:
             {c: f.depth_mm for c, f in frames.items()},
             spheres, np.asarray(state.sphere_link), oldest / 1e9, heat,
         )  # fmt: skip
-        return result, RobotAtCapture(state, q), oldest, heat
+        return result, RobotAtCapture(state, q, spheres), oldest, heat
 
     def _blind_cameras(self, frames: dict[str, DepthFrame]) -> str:
         """Why cameras of the set cannot vouch for an empty view, or ''."""
@@ -491,6 +492,9 @@ class SensorFusion:
         model = self._model.mounted_as(state.q, state.tcp_pose)
         v_robot = robot_point_velocity(model, robot.q, state.q_dot, pair.link_index,
                                        pair.robot_point)  # fmt: skip
+        links = np.asarray(state.sphere_link)
+        approach = sphere_approach_speeds(model, robot.q, state.q_dot, robot.spheres, links,
+                                          pair.sphere_nearest)  # fmt: skip
         return ClosestPoints(
             **header, present=True, human_point=pair.human_point, robot_point=pair.robot_point,
             distance_m=max(0.0, pair.distance_m), link_index=pair.link_index,
@@ -498,6 +502,8 @@ class SensorFusion:
             tracked_point=tracked.position, tracked_velocity=tracked.velocity,
             tracked_covariance=tracked.covariance, robot_point_velocity=v_robot,
             robot_applied_k=state.applied_k, robot_state_stamp_ns=state.stamp_ns,
+            sphere_gaps_m=np.maximum(pair.sphere_gaps - pair.distance_m, 0.0),
+            sphere_approach_m_s=approach,
         )  # fmt: skip
 
     # -- status -------------------------------------------------------------------------------

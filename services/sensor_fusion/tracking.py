@@ -16,7 +16,8 @@ restarts when the closest point jumps to another body part or cluster (a jump fa
 across such a jump would be fiction.
 
 `robot_point_velocity` is the velocity of the robot's closest point from the joint
-velocities: v_R = J(q, link, p) q_dot, with the position Jacobian of the point on its link.
+velocities: v_R = J(q, link, p) q_dot, with the position Jacobian of the point on its link;
+`sphere_approach_speeds` that of every link sphere towards its nearest human point.
 """
 
 from __future__ import annotations
@@ -131,3 +132,25 @@ def robot_point_velocity(
     """Velocity (m/s) of a point rigidly attached to `link_index`, from the joint rates."""
     jacobian = model.point_jacobian(q, link_index, np.asarray(point, dtype=np.float64))
     return jacobian @ np.asarray(q_dot, dtype=np.float64)
+
+
+def sphere_approach_speeds(
+    model: RobotModel,
+    q: FloatArray,
+    q_dot: FloatArray,
+    spheres: FloatArray,
+    sphere_link: NDArray[np.integer],
+    targets: FloatArray,
+) -> FloatArray:
+    """Each link sphere's approach speed (m/s) towards its target point (N, 3): its centre's
+    velocity from the joint rates on the line from the centre to the target. A sphere's
+    distance to a point depends on its centre alone, so this is how fast that gap closes."""
+    centres = np.asarray(spheres, dtype=np.float64)[:, :3]
+    velocities = model.point_jacobian(q, np.asarray(sphere_link), centres) @ np.asarray(
+        q_dot, dtype=np.float64
+    )
+    lines = np.asarray(targets, dtype=np.float64) - centres
+    norms = np.linalg.norm(lines, axis=1)
+    # A target at a centre has no line: any direction may be the approach.
+    along = np.einsum("ij,ij->i", velocities, lines) / np.where(norms > 1e-12, norms, 1.0)
+    return np.where(norms > 1e-12, along, np.linalg.norm(velocities, axis=1))

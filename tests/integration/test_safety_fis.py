@@ -34,6 +34,7 @@ def closest(seq: int, distance: float | None, approach_m_s: float = 0.0) -> Clos
         tracked_velocity=np.array([-approach_m_s, 0.0, 0.0]), tracked_covariance=np.eye(6),
         robot_point_velocity=np.zeros(3), robot_applied_k=1.0 if present else None,
         robot_state_stamp_ns=now if present else None,
+        sphere_gaps_m=np.zeros(int(present)), sphere_approach_m_s=np.zeros(int(present)),
     )  # fmt: skip
 
 

@@ -34,3 +34,17 @@ def test_against_brute_force(n_points, n_spheres, seed):
     surface_gap = np.linalg.norm(pair.robot_point - spheres[pair.sphere_index, :3])
     assert np.isclose(surface_gap, spheres[pair.sphere_index, 3])
     assert np.isclose(np.linalg.norm(pair.human_point - pair.robot_point), abs(pair.distance_m))
+    # Every sphere's own nearest point (blocks of 4096 points included).
+    assert np.allclose(pair.sphere_gaps, gaps.min(axis=0))
+    nearest_gaps = np.linalg.norm(pair.sphere_nearest - spheres[:, :3], axis=1) - spheres[:, 3]
+    assert np.allclose(nearest_gaps, gaps.min(axis=0))
+
+
+def test_the_spheres_nearest_points_over_two_clusters():
+    spheres = np.array([[0.0, 0.0, 0.0, 0.5], [0.0, 2.0, 0.0, 0.25]])
+    near_first = closest_pair(np.array([[1.0, 0.0, 0.0]]), spheres, np.array([1, 2]))
+    near_second = closest_pair(np.array([[0.0, 2.5, 0.0]]), spheres, np.array([1, 2]))
+    both = near_first.nearer(near_second)
+    assert both.distance_m == near_first.distance_m and both.sphere_index == 0
+    assert np.allclose(both.sphere_gaps, [0.5, 0.25])
+    assert np.allclose(both.sphere_nearest, [[1.0, 0.0, 0.0], [0.0, 2.5, 0.0]])

@@ -226,3 +226,17 @@ def test_a_robot_state_without_link_spheres_is_refused():
     })  # fmt: skip
     with pytest.raises(CodecError, match="no link spheres"):
         decode(m.RobotState, encode(bodiless))
+
+
+def test_a_closest_pair_needs_its_robot_state_and_every_spheres_gap():
+    sample = next(x for x in all_samples() if isinstance(x, m.ClosestPoints))
+    fields = sample.model_dump()
+    for change in ({"robot_applied_k": None}, {"robot_state_stamp_ns": None},
+                   {"sphere_gaps_m": np.zeros(0), "sphere_approach_m_s": np.zeros(0)},
+                   {"sphere_gaps_m": np.array([0.0])},
+                   {"sphere_gaps_m": np.array([-0.1, 0.3])}):  # fmt: skip
+        with pytest.raises(ValueError):
+            m.ClosestPoints(**{**fields, **change})
+    nobody = {**fields, "present": False, "robot_applied_k": None, "sphere_gaps_m": np.zeros(0),
+              "sphere_approach_m_s": np.zeros(0)}  # fmt: skip
+    assert not m.ClosestPoints(**nobody).present

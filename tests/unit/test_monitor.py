@@ -323,6 +323,17 @@ def test_s_covers_the_robot_speeding_up_before_it_stops():
     assert travel == pytest.approx(0.02 * 1.0 + (0.158 - 0.02) * 0.5, rel=1e-3)
 
 
+def test_s_covers_another_sphere_coming_nearer_faster():
+    # The closest sphere (the base) still, an arm sphere 4 mm further swinging in at 0.6 m/s.
+    monitor = SafetyMonitor(MonitorConfig(mode="constant", **STEADY))
+    alone = monitor.decide(_closest(distance=0.9), ROBOT, 10.0).terms
+    swinging = replace(_closest(distance=0.9), sphere_gaps=np.array([0.0, 0.004]),
+                       sphere_approach=np.array([0.0, 0.6]))  # fmt: skip
+    terms = SafetyMonitor(MonitorConfig(mode="constant", **STEADY)).decide(swinging, ROBOT, 10.0)
+    assert terms.terms.v_r * terms.terms.t_r == pytest.approx(0.6 * 0.158 - 0.004, rel=1e-3)
+    assert terms.terms.s > alone.s + 0.09
+
+
 @pytest.mark.parametrize("robot_k", [math.nan, -0.1, 1.5])
 def test_a_robot_k_out_of_range_stops_the_robot(robot_k):
     decision = SafetyMonitor().decide(_closest(robot_k=robot_k), ROBOT, 10.0)

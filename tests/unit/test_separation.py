@@ -468,3 +468,18 @@ def test_robot_travel_bounds_the_governors_steps(k0):
     bound = robot_travel(k0 * 1.0, k0, 0.0, window, limits)
     assert bound.reaction >= travel - 1e-12
     assert bound.reaction <= travel + 0.01
+
+
+def test_robot_travel_takes_the_sphere_that_may_come_nearest():
+    steady = RobotLimits(1.0, 1e-12, 2.0, 0.3)
+    # The closest sphere still, another 1 cm further coming at 0.5 m/s at full speed.
+    alone = robot_travel(0.0, 1.0, 0.0, 0.15, steady)
+    both = robot_travel([0.0, 0.5], 1.0, 0.0, 0.15, steady, gaps=[0.0, 0.01])
+    assert alone.reaction == pytest.approx(0.0) and alone.braking == pytest.approx(0.0)
+    assert both.reaction == pytest.approx(0.5 * 0.15 - 0.01)
+    assert both.reaction + both.braking == pytest.approx(0.5 * 0.15 + 0.5 * 0.15 - 0.01)
+    # One far enough away never counts.
+    far = robot_travel([0.1, 0.5], 1.0, 0.0, 0.15, steady, gaps=[0.0, 1.0])
+    assert far == robot_travel(0.1, 1.0, 0.0, 0.15, steady)
+    with pytest.raises(ValueError):
+        robot_travel([0.0, 0.5], 1.0, 0.0, 0.15, steady, gaps=[0.0])

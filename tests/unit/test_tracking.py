@@ -67,3 +67,28 @@ def test_robot_point_velocity_matches_finite_differences():
     moved = later[link, :3, :3] @ local + later[link, :3, 3]
     assert np.allclose(robot_point_velocity(model, q, q_dot, link, point), (moved - point) / dt,
                        atol=1e-4)  # fmt: skip
+
+
+def test_sphere_approach_speeds_towards_each_spheres_target():
+    from common.robot_model import sia5d
+    from services.sensor_fusion.tracking import sphere_approach_speeds
+
+    model = sia5d()
+    q, q_dot = np.zeros(model.n_joints), np.zeros(model.n_joints)
+    q_dot[0] = 1.0  # the base joint turns at 1 rad/s
+    centres, radii, links = model.link_spheres(q)
+    spheres = np.column_stack([centres, radii])
+    velocities = model.point_jacobian(q, links, centres) @ q_dot
+    # Targets 0.5 m ahead of each centre along its own velocity: approaching at its speed;
+    # behind it: receding.
+    speed = np.linalg.norm(velocities, axis=1)
+    ahead = centres + 0.5 * velocities / np.maximum(speed, 1e-12)[:, None]
+    moving = speed > 1e-6
+    approach = sphere_approach_speeds(model, q, q_dot, spheres, links, ahead)
+    assert np.allclose(approach[moving], speed[moving])
+    behind = centres - 0.5 * velocities / np.maximum(speed, 1e-12)[:, None]
+    receding = sphere_approach_speeds(model, q, q_dot, spheres, links, behind)
+    assert np.allclose(receding[moving], -speed[moving])
+    # A target at a centre: the whole speed counts.
+    at_centre = sphere_approach_speeds(model, q, q_dot, spheres, links, centres)
+    assert np.allclose(at_centre, speed)
