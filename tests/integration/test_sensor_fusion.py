@@ -282,8 +282,15 @@ def test_a_blind_camera_is_no_empty_cell(isolated_session, tmp_path, how):
 def test_one_frame_stamped_ahead_does_not_silence_fusion(isolated_session, tmp_path, caplog):
     with _fusion_bench(isolated_session, tmp_path) as bench:
         _kinect_running(bench)
+        counters = bench.fusion.counters
+        stateless = counters.snapshot().get("frame_sets_without_robot_state", 0)
         bench.cameras.send(("kinect",), stamp_ns=time.time_ns() + 3600 * 10**9)
-        wait_for(lambda: bench.cameras.send(("kinect",)) or bench.fusion.counters.snapshot().get(
+        # Frames are latest-value: one sent before fusion took this one would replace it, and
+        # fusion would never see the step. So nothing more is sent until it is taken (no robot
+        # state is that new, so it gives no pair).
+        wait_for(lambda: counters.snapshot().get("frame_sets_without_robot_state", 0)
+                 > stateless, 10, "the frame stamped ahead taken")  # fmt: skip
+        wait_for(lambda: bench.cameras.send(("kinect",)) or counters.snapshot().get(
             "frame_sets_after_clock_step", 0) >= 1, 10, "the clock step seen")  # fmt: skip
         after = bench.cameras.last_stamp_ns
         wait_for(lambda: bench.cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns
