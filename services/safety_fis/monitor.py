@@ -33,13 +33,13 @@ carries, else the default cell's box of that label) and the robot's link spheres
 along the reaction-and-stopping horizon (the next path segment), and the same S.
 Without a prediction the override is exactly the one above.
 
-v_R is the robot point's approach speed over T_R, not only as measured at the capture: the
-governor may raise k meanwhile (by the robot state's rise rate, up to 1), and the robot's
-approach speed with it by up to `robot_max_speed_m_s` times that rise; S_R takes its mean
-over T_R. B, the robot's stopping distance, is never taken smaller than the robot's own
-braking distance from the speed it may have reached at the end of T_R (v_R T_S / 2 at constant
-deceleration), and T_S is the robot's reported stopping time when it is longer than the
-configured one. With
+S_R and B bound the robot's travel towards the person, not its speed at the capture alone
+(`separation.robot_travel`): v_R T_R is the most any link sphere may make up on its gap to
+the person over T_R plus one control period from the capture, while the governor may
+raise k by the robot state's rise rate (up to 1) and the path may speed up by
+`robot_max_acceleration_m_s2` (up to `robot_max_speed_m_s`); B is never smaller than the
+most it may travel while it then brakes over T_S at constant deceleration. T_S is the
+robot's reported stopping time when it is longer than the configured one. With
 `measured_latency`, T_R is the p99 of the measured reaction times when that is larger than
 the configured T_R (never smaller): capture to the moment the robot stops acting on the
 measurement, which is the capture-to-apply latency of the next one plus the time between

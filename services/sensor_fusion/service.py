@@ -52,7 +52,7 @@ from services.sensor_fusion.pipeline import (
 )
 from services.sensor_fusion.segmentation import BackgroundModel, unseen_background_fraction
 from services.sensor_fusion.settings import SensorFusionSettings
-from services.sensor_fusion.tracking import robot_point_velocity, sphere_approach_speeds
+from services.sensor_fusion.tracking import robot_motion
 from services.sensor_fusion.validation import VerdictBook
 
 log = logging.getLogger(__name__)
@@ -490,20 +490,16 @@ class SensorFusion:
             )  # fmt: skip
         state = robot.state
         model = self._model.mounted_as(state.q, state.tcp_pose)
-        v_robot = robot_point_velocity(model, robot.q, state.q_dot, pair.link_index,
-                                       pair.robot_point)  # fmt: skip
-        links = np.asarray(state.sphere_link)
-        approach = sphere_approach_speeds(model, robot.q, state.q_dot, robot.spheres, links,
-                                          pair.sphere_nearest)  # fmt: skip
+        motion = robot_motion(model, robot.q, state.q_dot, robot.spheres,
+                              np.asarray(state.sphere_link), pair)  # fmt: skip
         return ClosestPoints(
             **header, present=True, human_point=pair.human_point, robot_point=pair.robot_point,
             distance_m=max(0.0, pair.distance_m), link_index=pair.link_index,
             cluster_id=result.closest_cluster_id, human_temperature_c=result.closest_temperature_c,
             tracked_point=tracked.position, tracked_velocity=tracked.velocity,
-            tracked_covariance=tracked.covariance, robot_point_velocity=v_robot,
+            tracked_covariance=tracked.covariance, robot_point_velocity=motion.point_velocity,
             robot_applied_k=state.applied_k, robot_state_stamp_ns=state.stamp_ns,
-            sphere_gaps_m=np.maximum(pair.sphere_gaps - pair.distance_m, 0.0),
-            sphere_approach_m_s=approach,
+            sphere_gaps_m=motion.sphere_gaps, sphere_approach_m_s=motion.sphere_approach,
         )  # fmt: skip
 
     # -- status -------------------------------------------------------------------------------

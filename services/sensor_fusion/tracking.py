@@ -17,7 +17,9 @@ across such a jump would be fiction.
 
 `robot_point_velocity` is the velocity of the robot's closest point from the joint
 velocities: v_R = J(q, link, p) q_dot, with the position Jacobian of the point on its link;
-`sphere_approach_speeds` that of every link sphere towards its nearest human point.
+`sphere_approach_speeds` that of every link sphere towards its nearest human point, and
+`robot_motion` both with each sphere's gap beyond the closest pair: what the safety FIS
+bounds the robot's travel towards the person with.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 from common.robot_model import RobotModel
+from services.sensor_fusion.closest import ClosestPair
 
 FloatArray = NDArray[np.float64]
 
@@ -154,3 +157,27 @@ def sphere_approach_speeds(
     # A target at a centre has no line: any direction may be the approach.
     along = np.einsum("ij,ij->i", velocities, lines) / np.where(norms > 1e-12, norms, 1.0)
     return np.where(norms > 1e-12, along, np.linalg.norm(velocities, axis=1))
+
+
+@dataclass(frozen=True)
+class RobotMotion:
+    """The robot's motion at a closest pair."""
+
+    point_velocity: FloatArray  # (3,) m/s, of the robot's closest point
+    sphere_gaps: FloatArray  # (N,) m, how much farther each sphere is than the pair, >= 0
+    sphere_approach: FloatArray  # (N,) m/s, each sphere's approach to its nearest point
+
+
+def robot_motion(
+    model: RobotModel,
+    q: FloatArray,
+    q_dot: FloatArray,
+    spheres: FloatArray,
+    sphere_link: NDArray[np.integer],
+    pair: ClosestPair,
+) -> RobotMotion:
+    """The robot's motion at `pair`, from its joint positions and rates and its link spheres
+    (N, 4) as they were when the pair was found."""
+    velocity = robot_point_velocity(model, q, q_dot, pair.link_index, pair.robot_point)
+    approach = sphere_approach_speeds(model, q, q_dot, spheres, sphere_link, pair.sphere_nearest)
+    return RobotMotion(velocity, np.maximum(pair.sphere_gaps - pair.distance_m, 0.0), approach)

@@ -52,7 +52,7 @@ from services.safety_fis.separation import (
 )
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
-from services.sensor_fusion.tracking import robot_point_velocity, sphere_approach_speeds
+from services.sensor_fusion.tracking import robot_motion
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.motion import Delayed
 from services.workcell_sim.worker import Worker
@@ -193,15 +193,13 @@ class ClosedLoop:
         pair, tracked = perception.closest, perception.tracked
         if pair is None or tracked is None:
             return ClosestMeasurement(capture_s, present=False)
-        v_robot = robot_point_velocity(self.model, q, q_dot, pair.link_index, pair.robot_point)
         centres, radii, links = self.model.link_spheres(q)
-        approach = sphere_approach_speeds(self.model, q, q_dot, np.column_stack([centres, radii]),
-                                          links, pair.sphere_nearest)  # fmt: skip
+        motion = robot_motion(self.model, q, q_dot, np.column_stack([centres, radii]), links, pair)
         return ClosestMeasurement(
             capture_s, True, max(0.0, pair.distance_m), tracked.position, tracked.velocity,
-            pair.robot_point, v_robot, perception.closest_temperature_c,
+            pair.robot_point, motion.point_velocity, perception.closest_temperature_c,
             velocity_sigma(tracked.covariance), self.governor.applied, capture_s,
-            np.maximum(pair.sphere_gaps - pair.distance_m, 0.0), approach,
+            motion.sphere_gaps, motion.sphere_approach,
         )  # fmt: skip
 
     def advance(self, t0: float, t1: float) -> None:
