@@ -79,8 +79,9 @@ def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     killed_ns = time.time_ns()
     wait_for(lambda: counter.states[-1].applied_k == 0.0, 3, "robot stopped")
     after = [s for s in counter.states if s.stamp_ns >= killed_ns]
-    index = next(i for i, s in enumerate(counter.states)
-                 if s.stamp_ns >= killed_ns and s.k_watchdog == 0.0)  # fmt: skip
+    # The trip is the first state after the last one the watchdog let through (a source
+    # that stalled just before the kill may have tripped it already).
+    index = 1 + max(i for i, s in enumerate(counter.states) if s.k_watchdog == 1.0)
     first_zero = counter.states[index]
     # The watchdog trips at the first control step after the last override aged 100 ms:
     # within one step interval (8 ms nominal, longer on a loaded machine) of the timeout.
@@ -89,8 +90,10 @@ def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     # The source published every 20 ms: the last override was at most that old at the kill.
     assert first_zero.stamp_ns - killed_ns <= (0.1 + 0.02 + step_s + 0.03) * 1e9
     stopped = next(s for s in after if s.applied_k == 0.0)
-    # Braking from full speed takes T_S (0.3 s) of the bridge's control periods.
-    assert stopped.stamp_ns - first_zero.stamp_ns <= (0.3 + 2 * 0.008) * 1e9 + 50e6
+    # Braking from full speed takes T_S (0.3 s) of the bridge's control periods, counted by
+    # the states' seq: on a loaded machine periods run late, never fewer.
+    assert stopped.seq - first_zero.seq <= round(0.3 / 0.008) + 2, (first_zero, stopped)
+    assert stopped.stamp_ns - first_zero.stamp_ns <= 1.0e9
     assert max(abs(counter.states[-1].q_dot)) == 0.0
 
     observer.close()

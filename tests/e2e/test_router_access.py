@@ -91,28 +91,35 @@ def test_only_the_safety_identity_reaches_the_robot(secure_cell):
     with pytest.raises(zenoh.ZError):
         cell.session("safety_fis", password="not-the-password")
 
-    # The safety identity itself is obeyed.
+    # The safety identity itself is obeyed. It keeps publishing through the checks below:
+    # an override is in force for the watchdog's 0.1 s only, and the out-of-order one must
+    # be older than the last accepted, however slowly this test runs.
     fis = cell.session("safety_fis")
     publisher = fis.declare_publisher(keys.override(cell.cell))
-    seq = 0
+    done = threading.Event()
 
-    def keep_publishing(until: callable) -> None:
-        nonlocal seq
-        deadline = time.monotonic() + 10
-        while not until() and time.monotonic() < deadline:
+    def keep_publishing() -> None:
+        seq = 10
+        while not done.wait(0.02):
             seq += 1
             publisher.put(_override(cell.cell, seq, 0.8))
-            time.sleep(0.02)
 
-    keep_publishing(lambda: (s := probe.latest()) is not None and s.applied_k > 0.5)
-    assert probe.latest().k_override == 0.8
+    heartbeat = threading.Thread(target=keep_publishing, daemon=True)
+    heartbeat.start()
+    try:
+        wait_for(lambda: (s := probe.latest()) is not None and s.applied_k > 0.5, 10, "obeyed")
+        assert probe.latest().k_override == 0.8
 
-    # ...but not when it sends stale or out-of-order overrides.
-    rejected = probe.latest().overrides_rejected
-    publisher.put(_override(cell.cell, seq + 1, 1.0, stamp_ns=time.time_ns() - 1_000_000_000))
-    publisher.put(_override(cell.cell, seq + 2, 1.0, stamp_ns=time.time_ns() - 60_000_000))
-    wait_for(lambda: probe.latest().overrides_rejected >= rejected + 2, 5, "both rejected")
-    assert probe.latest().k_override == 0.8
+        # ...but not when it sends stale or out-of-order overrides (seqs 1 and 2: older).
+        rejected = probe.latest().overrides_rejected
+        now = time.time_ns()
+        publisher.put(_override(cell.cell, 1, 1.0, stamp_ns=now - 1_000_000_000))
+        publisher.put(_override(cell.cell, 2, 1.0, stamp_ns=now - 60_000_000))
+        wait_for(lambda: probe.latest().overrides_rejected >= rejected + 2, 5, "both rejected")
+        assert probe.latest().k_override == 0.8
+    finally:
+        done.set()
+        heartbeat.join(5)
     for session in (fis, intruder, observer):
         session.close()
     assert cell.stop("robot_bridge") == 0

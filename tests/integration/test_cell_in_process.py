@@ -79,7 +79,7 @@ def test_frames_state_and_truth_flow(cell):
     depth, thermal = keys.depth(CELL, "kinect"), keys.thermal(CELL, "thermal")
     wait_for(lambda: probe.count[depth] >= 3 and probe.count[thermal] >= 3, 20, "frames")
     assert probe.count[keys.depth(CELL, "realsense")] >= 1
-    assert probe.count[keys.robot_state(CELL)] >= 10
+    wait_for(lambda: probe.count[keys.robot_state(CELL)] >= 10, 5, "robot states")
     wait_for(lambda: probe.count[keys.truth(CELL)] >= 3, 10, "truth")
     frame = probe.latest[depth]
     assert frame.depth_mm.shape == (424, 512) and frame.depth_mm.max() > 0

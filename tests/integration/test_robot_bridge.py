@@ -109,17 +109,21 @@ def test_moves_with_overrides_and_stops_when_they_stop(bridge):
     assert np.abs(states[-1].q_dot).max() == 0.0
 
 
-def test_rejects_stale_and_out_of_order_overrides(bridge):
-    session, states, _ = bridge
-    publisher = session.declare_publisher(keys.override(CELL))
-    publisher.put(encode(override(1, 1.0, stamp_ns=time.time_ns() - 500_000_000)))
-    wait_for(lambda: states and states[-1].overrides_rejected >= 1, what="stale rejected")
-    fresh = override(10, 0.5)
-    publisher.put(encode(fresh))
-    wait_for(lambda: states[-1].k_override == 0.5, what="fresh accepted")
-    publisher.put(encode(override(9, 1.0, stamp_ns=fresh.stamp_ns - 1_000_000)))
-    wait_for(lambda: states[-1].overrides_rejected >= 2, what="out of order rejected")
-    assert states[-1].k_override == 0.5
+def test_rejects_stale_and_out_of_order_overrides(isolated_session):
+    # The fresh override must stay in force while the test looks: a watchdog and T_R of
+    # about a second, and an age limit (0.4 s) under the stale one's 0.5 s.
+    with running_bridge(isolated_session, watchdog_timeout_s=1.0, override_max_age_s=0.4) as (
+        session, states, _
+    ):  # fmt: skip
+        publisher = session.declare_publisher(keys.override(CELL))
+        publisher.put(encode(override(1, 1.0, stamp_ns=time.time_ns() - 500_000_000)))
+        wait_for(lambda: states and states[-1].overrides_rejected >= 1, what="stale rejected")
+        fresh = override(10, 0.5, t_r=0.9)
+        publisher.put(encode(fresh))
+        wait_for(lambda: states[-1].k_override == 0.5, what="fresh accepted")
+        publisher.put(encode(override(9, 1.0, stamp_ns=fresh.stamp_ns - 1_000_000, t_r=0.9)))
+        wait_for(lambda: states[-1].overrides_rejected >= 2, what="out of order rejected")
+        assert states[-1].k_override == 0.5
 
 
 def test_overrides_on_a_measurement_older_than_t_r_stop_the_robot(bridge):
@@ -167,8 +171,10 @@ def test_with_two_sources_the_one_in_force_explains_the_stop_and_counts_no_laten
 
 
 def test_a_rejected_override_that_lowered_k_explains_the_stop(isolated_session):
-    # A watchdog and a T_R long enough that neither is the cause while the test looks.
-    with running_bridge(isolated_session, watchdog_timeout_s=1.0) as (session, states, runtime):
+    # A watchdog, T_R and age limit long enough that none is the cause while the test looks.
+    with running_bridge(isolated_session, watchdog_timeout_s=1.0, override_max_age_s=1.0) as (
+        session, states, runtime
+    ):  # fmt: skip
         publisher = session.declare_publisher(keys.override(CELL))
         going = override(10, 1.0, t_r=0.9, reason="clear")
         publisher.put(encode(going))

@@ -157,13 +157,14 @@ def test_the_reaction_time_counts_decisions_on_measurements_not_fail_safe_stops(
              what="a fail-safe stop applied")  # fmt: skip
     source = ClosestSource(publisher, 1.5)
     try:
-        wait_for(lambda: details()["reaction_time_p99_s"] is not None, timeout_s=10.0,
-                 what="ten measured reaction times")  # fmt: skip
+        # Read while measurements still come: after them, the stale stop adds its sample.
+        p99 = wait_for(lambda: details()["reaction_time_p99_s"], timeout_s=10.0,
+                       what="ten measured reaction times")  # fmt: skip
     finally:
         source.stop()
     # A measurement is in force until the next one (1/30 s later) is applied: the reaction
     # time is that interval plus the loop's latency, under T_R in process.
-    assert 1 / 30 - 0.005 < details()["reaction_time_p99_s"] < 0.15
+    assert 1 / 30 - 0.005 < p99 < 0.15
     # Perception goes silent: the last measurement gives way to a stop (one more sample);
     # the stops themselves, stamped when made, add none.
     wait_for(lambda: details()["reason"].startswith("closest point"), what="a stale stop")

@@ -187,7 +187,9 @@ def test_a_silent_depth_camera_stops_the_closest_pairs_and_a_late_one_joins(
         wait_for(lambda: cameras.send(both) or "camera realsense joins" in caplog.text, 20,
                  "the late camera joining")  # fmt: skip
         joined_ns = cameras.last_stamp_ns
-        assert fusion.status().details["pipeline_cameras"] == "kinect,realsense"
+        # The log line comes just before the camera is added: wait for the status to say so.
+        wait_for(lambda: fusion.status().details["pipeline_cameras"] == "kinect,realsense", 5,
+                 "the RealSense in the pipeline")  # fmt: skip
         wait_for(lambda: cameras.send(both) or any(c.source_stamp_ns > joined_ns for c in closest),
                  10, "pairs from both cameras")  # fmt: skip
         # Kinect goes silent: once the RealSense's frames are past waiting for it, sets are
@@ -283,13 +285,20 @@ def test_one_frame_stamped_ahead_does_not_silence_fusion(isolated_session, tmp_p
     with _fusion_bench(isolated_session, tmp_path) as bench:
         _kinect_running(bench)
         counters = bench.fusion.counters
-        stateless = counters.snapshot().get("frame_sets_without_robot_state", 0)
+
+        def stateless() -> int:
+            return counters.snapshot().get("frame_sets_without_robot_state", 0)
+
+        # Frames are latest-value: one sent before fusion took the frame stamped ahead would
+        # replace it, and fusion would never see the step. So the frame before is taken
+        # first, and nothing more is sent until that one is (no robot state is that new, so
+        # it gives no pair).
+        last, before = bench.cameras.last_stamp_ns, stateless()
+        wait_for(lambda: bench.closest[-1].source_stamp_ns >= last or stateless() > before, 10,
+                 "the frame before taken")  # fmt: skip
+        before = stateless()
         bench.cameras.send(("kinect",), stamp_ns=time.time_ns() + 3600 * 10**9)
-        # Frames are latest-value: one sent before fusion took this one would replace it, and
-        # fusion would never see the step. So nothing more is sent until it is taken (no robot
-        # state is that new, so it gives no pair).
-        wait_for(lambda: counters.snapshot().get("frame_sets_without_robot_state", 0)
-                 > stateless, 10, "the frame stamped ahead taken")  # fmt: skip
+        wait_for(lambda: stateless() > before, 10, "the frame stamped ahead taken")
         wait_for(lambda: bench.cameras.send(("kinect",)) or counters.snapshot().get(
             "frame_sets_after_clock_step", 0) >= 1, 10, "the clock step seen")  # fmt: skip
         after = bench.cameras.last_stamp_ns
