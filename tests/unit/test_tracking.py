@@ -92,3 +92,25 @@ def test_sphere_approach_speeds_towards_each_spheres_target():
     # A target at a centre: the whole speed counts.
     at_centre = sphere_approach_speeds(model, q, q_dot, spheres, links, centres)
     assert np.allclose(at_centre, speed)
+
+
+def test_robot_motion_at_the_closest_pair_of_a_point_cloud():
+    from services.sensor_fusion.closest import closest_pair
+    from services.sensor_fusion.tracking import robot_motion, sphere_approach_speeds
+
+    model = sia5d()
+    q, q_dot = np.zeros(model.n_joints), np.zeros(model.n_joints)
+    q_dot[0] = 1.0
+    centres, radii, links = model.link_spheres(q)
+    spheres = np.column_stack([centres, radii])
+    points = np.random.default_rng(3).uniform([0.3, -0.6, 0.0], [1.2, 0.6, 1.2], (200, 3))
+    pair = closest_pair(points, spheres, links)
+    motion = robot_motion(model, q, q_dot, spheres, links, pair)
+    v_robot = robot_point_velocity(model, q, q_dot, pair.link_index, pair.robot_point)
+    assert np.array_equal(motion.point_velocity, v_robot)
+    # The closest pair's own sphere has no gap; every other lies as far or farther.
+    assert motion.sphere_gaps[pair.sphere_index] == pytest.approx(0.0, abs=1e-12)
+    assert (motion.sphere_gaps >= 0.0).all()
+    assert np.allclose(motion.sphere_gaps, pair.sphere_gaps - pair.distance_m)
+    assert np.array_equal(motion.sphere_approach, sphere_approach_speeds(
+        model, q, q_dot, spheres, links, pair.sphere_nearest))  # fmt: skip
