@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 
 from common.robot_model import sia5d
-from services.sensor_fusion.tracking import ClosestPointTracker, robot_point_velocity
+from services.sensor_fusion.closest import closest_pair
+from services.sensor_fusion.tracking import (
+    ClosestPointTracker,
+    robot_motion,
+    robot_point_velocity,
+    sphere_approach_speeds,
+)
 
 MODELS = ({"motion_model": "constant_velocity", "accel_sigma": 0.5},
           {"motion_model": "constant_acceleration", "jerk_sigma": 2.0})  # fmt: skip
@@ -70,9 +76,6 @@ def test_robot_point_velocity_matches_finite_differences():
 
 
 def test_sphere_approach_speeds_towards_each_spheres_target():
-    from common.robot_model import sia5d
-    from services.sensor_fusion.tracking import sphere_approach_speeds
-
     model = sia5d()
     q, q_dot = np.zeros(model.n_joints), np.zeros(model.n_joints)
     q_dot[0] = 1.0  # the base joint turns at 1 rad/s
@@ -95,9 +98,6 @@ def test_sphere_approach_speeds_towards_each_spheres_target():
 
 
 def test_robot_motion_at_the_closest_pair_of_a_point_cloud():
-    from services.sensor_fusion.closest import closest_pair
-    from services.sensor_fusion.tracking import robot_motion, sphere_approach_speeds
-
     model = sia5d()
     q, q_dot = np.zeros(model.n_joints), np.zeros(model.n_joints)
     q_dot[0] = 1.0

@@ -189,12 +189,15 @@ class ClosedLoop:
         self.person_check.run(CheckJob(t, frames.temperature_c["thermal"],
                                        frames.depth_mm["kinect"], clusters))  # fmt: skip
 
-    def measurement(self, perception, q, q_dot, capture_s: float) -> ClosestMeasurement:
+    def measurement(
+        self, perception, q, q_dot, spheres, links, capture_s: float
+    ) -> ClosestMeasurement:
+        """What sensor fusion would send of `perception`, the robot at q, q_dot with its link
+        spheres (N, 4) and their links as perception took them."""
         pair, tracked = perception.closest, perception.tracked
         if pair is None or tracked is None:
             return ClosestMeasurement(capture_s, present=False)
-        centres, radii, links = self.model.link_spheres(q)
-        motion = robot_motion(self.model, q, q_dot, np.column_stack([centres, radii]), links, pair)
+        motion = robot_motion(self.model, q, q_dot, spheres, links, pair)
         return ClosestMeasurement(
             capture_s, True, max(0.0, pair.distance_m), tracked.position, tracked.velocity,
             pair.robot_point, motion.point_velocity, perception.closest_temperature_c,
@@ -252,13 +255,13 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         if mode == "ideal":
             decision = ideal_decision(truth, loop.monitor.config.separation)
         else:
-            perception = loop.pipeline.process(
-                frames.depth_mm, np.column_stack([centres, radii]), links, t,
-                frames.temperature_c["thermal"],
-            )  # fmt: skip
+            spheres = np.column_stack([centres, radii])
+            perception = loop.pipeline.process(frames.depth_mm, spheres, links, t,
+                                               frames.temperature_c["thermal"])  # fmt: skip
             robot = RobotStatus(t, config.stop_time_s, rise_rate_per_s=config.rise_rate_per_s,
                                 control_period_s=1.0 / config.control_rate_hz)  # fmt: skip
-            decision = loop.monitor.decide(loop.measurement(perception, q, q_dot, t), robot, t)
+            measured = loop.measurement(perception, q, q_dot, spheres, links, t)
+            decision = loop.monitor.decide(measured, robot, t)
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
         s_true = decision.terms.s if decision.terms else floor_s
