@@ -72,6 +72,7 @@ from services.safety_fis.separation import (
 
 Mode = Literal["fis", "constant", "fail_safe"]
 FloatArray = NDArray[np.float64]
+PREDICTED_REACH = "predicted reach"  # how a decision slowed by a region prediction begins
 
 
 @dataclass(frozen=True)
@@ -185,6 +186,28 @@ def horizon_s(params: SeparationParameters, robot: RobotStatus, t_r: float) -> f
     """How far ahead the robot's path matters: reaction (`t_r`, the one in force) plus
     stopping."""
     return t_r + max(params.t_s, robot.stop_time_s)
+
+
+# Where along the reaction-and-stopping horizon the robot's path is sampled for a predicted
+# reach, besides now: a coarse sweep of the next path segment, not its swept volume.
+PATH_SAMPLES = (1 / 3, 2 / 3, 1.0)
+
+
+def path_spheres(
+    model, spheres_now: ArrayLike, q: ArrayLike, q_dot: ArrayLike, horizon: float,
+    base: ArrayLike | None = None,
+) -> FloatArray:  # fmt: skip
+    """The robot's link spheres (N, 4) now and at a third, two thirds and the end of
+    `horizon` on its current joint velocities, stacked: the path segment a predicted reach
+    must keep clear of. `model` gives the link spheres at a joint position in the robot's
+    base frame; `base` is that frame's pose (4 x 4) in the cell (None: the cell's origin)."""
+    q, q_dot = np.asarray(q, dtype=float), np.asarray(q_dot, dtype=float)
+    base = np.eye(4) if base is None else np.asarray(base, dtype=float)
+    path = [np.asarray(spheres_now, dtype=float)]
+    for fraction in PATH_SAMPLES:
+        centres, radii, _ = model.link_spheres(q + q_dot * horizon * fraction)
+        path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
+    return np.vstack(path)
 
 
 @dataclass(frozen=True)
@@ -397,7 +420,7 @@ class SafetyMonitor:
         if not math.isfinite(gap):
             raise ValueError(f"gap {gap} between the predicted region and the robot's path")
         terms = decision.terms or self._terms_since(prediction.capture_s)
-        reason = f"predicted reach into region {prediction.region} ({gap:.2f} m from the robot)"
+        reason = f"{PREDICTED_REACH} into region {prediction.region} ({gap:.2f} m from the robot)"
         if terms is None:
             return replace(decision, k=0.0, reason=f"{reason}, nobody in view to judge it by")
         k_region = speed_override(gap, terms.s, self.config.separation.nu)

@@ -38,6 +38,7 @@ from services.safety_fis.monitor import (
     RobotStatus,
     SafetyMonitor,
     horizon_s,
+    path_spheres,
     velocity_sigma,
 )
 from services.safety_fis.separation import SeparationParameters
@@ -46,9 +47,6 @@ from services.safety_fis.settings import SafetyFisSettings
 log = logging.getLogger(__name__)
 MAX_SAME_CAPTURE = 8  # measurements of one capture decided on: more replicas than that is a fault
 SERVICE = "safety_fis"
-# Where along the reaction-and-stopping horizon the robot's path is sampled for a predicted
-# reach, besides now: a coarse sweep of the next path segment, not its swept volume.
-PATH_SAMPLES = (1 / 3, 2 / 3, 1.0)
 
 
 def monitor_config(settings: SafetyFisSettings) -> MonitorConfig:
@@ -229,13 +227,9 @@ class SafetyFis:
             return status
         horizon = horizon_s(self._monitor.config.separation, status,
                             self._monitor.reaction_time_s())  # fmt: skip
-        q, q_dot = np.asarray(robot.q), np.asarray(robot.q_dot)
         base = np.asarray(robot.tcp_pose) @ np.linalg.inv(self._model.tcp_pose(robot.q))
-        path = [np.asarray(robot.link_spheres)]
-        for fraction in PATH_SAMPLES:
-            centres, radii, _ = self._model.link_spheres(q + q_dot * horizon * fraction)
-            path.append(np.column_stack([centres @ base[:3, :3].T + base[:3, 3], radii]))
-        return replace(status, spheres_ahead=np.vstack(path))
+        path = path_spheres(self._model, robot.link_spheres, robot.q, robot.q_dot, horizon, base)
+        return replace(status, spheres_ahead=path)
 
     def _note_applied(self, robot: RobotState) -> None:
         """In zenoh's thread: when the measurement in force changes, note how old the one it

@@ -48,6 +48,13 @@ def thin_points(points: NDArray, voxel_m: float) -> NDArray[np.intp]:
     return np.sort(first)
 
 
+def person_points(clusters, voxel_m: float) -> NDArray:
+    """The points of every cluster not ruled out as a person, thinned to one per voxel as
+    sensor fusion publishes them: what the reach predictor takes as the worker."""
+    kept = [c.points[thin_points(c.points, voxel_m)] for c in clusters if c.label != "not_person"]
+    return np.vstack(kept) if kept else np.zeros((0, 3), np.float32)
+
+
 @dataclass(frozen=True)
 class PerceptionConfig:
     eps_bs_m: float = 0.03  # F-PREMO eq. 11

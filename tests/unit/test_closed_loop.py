@@ -6,7 +6,18 @@ import math
 import numpy as np
 import pytest
 
+from common.regions import box_to_spheres_distance, region_bounds
+from common.robot_model import sia5d
+from services.predictor.dataset import frame_table
+from services.predictor.features import FeatureConfig
+from services.predictor.labelling import LabelConfig
+from services.predictor.predictor import Prediction
+from services.predictor.training import TrainConfig, train_model
+from services.robot_bridge.controller import SimulatedController
+from services.robot_bridge.trajectory import default_sia5d_task
 from services.safety_fis.separation import SeparationParameters
+from tests.reach_fixtures import synthetic_recording
+from tools.scenarios import closed_loop
 from tools.scenarios.closed_loop import (
     ScenarioConfig,
     ScenarioResult,
@@ -225,3 +236,86 @@ def test_the_code_digest_covers_what_a_scenario_runs_and_not_the_predictor(tmp_p
     assert simcell_changed != before
     (tmp_path / "services/safety_fis/monitor.py").write_text("x = 2\n")
     assert code_digest(tmp_path) != simcell_changed
+
+
+class _AlwaysReaching:
+    """Stands in for the region predictor: a reach into `region` predicted at every frame,
+    so that what is under test is how the loop takes a prediction, not a model."""
+
+    def __init__(self, region: int) -> None:
+        self.region = region
+
+    def update(self, stamp_s, points, robot_spheres=None) -> Prediction:
+        labels, probabilities = (-1, self.region), np.array([0.0, 1.0])
+        return Prediction(stamp_s, labels, probabilities, self.region, self.region)
+
+
+def _region_nearest_the_robot() -> int:
+    model = sia5d()
+    q, _ = SimulatedController(model, default_sia5d_task(model)).read_joint_state()
+    centres, radii, _ = model.link_spheres(q)
+    spheres = np.column_stack([centres, radii])
+    lower, upper = region_bounds()
+    gaps = [box_to_spheres_distance(lower[i], upper[i], spheres) for i in range(len(lower))]
+    return int(np.argmin(gaps))
+
+
+def test_a_predicted_reach_into_the_robots_way_slows_it_before_the_hand_is_there(monkeypatch):
+    region = _region_nearest_the_robot()
+    monkeypatch.setattr(closed_loop, "reach_predictor", lambda path: _AlwaysReaching(region))
+    config = ScenarioConfig(duration_s=4.0, predictor_model="stand-in")
+    predicted, fis = run_scenario(3, "predict", config), run_scenario(3, "fis", config)
+    assert predicted.mode == "predict" and fis.prediction_slowed_s == 0.0
+    assert predicted.prediction_slowed_s > 0.5
+    assert predicted.cycles < fis.cycles
+    assert predicted.separation_violations == 0 and predicted.contacts == 0
+    # Until the first frame a prediction lowered k the two runs are the same run.
+    decided = np.array(predicted.series.k_decided) < np.array(fis.series.k_decided)
+    first = int(np.argmax(decided))
+    assert decided.any()
+    assert predicted.series.distance[:first] == fis.series.distance[:first]
+
+
+@pytest.fixture(scope="module")
+def small_region_model(tmp_path_factory):
+    features, labelling = FeatureConfig(), LabelConfig()
+    tables = [frame_table(synthetic_recording(s, 20.0, vary_body=False, reach_probability=0.95),
+                          features, labelling) for s in range(4)]  # fmt: skip
+    config = TrainConfig(trees=10, test_fraction=0.0, jobs=1)
+    model, _ = train_model(tables, features, labelling, config, folds=[i % 2 for i in range(4)])
+    return model.save(tmp_path_factory.mktemp("model") / "region_model.npz")
+
+
+def test_the_predict_mode_runs_the_predictor_on_a_region_model(small_region_model):
+    config = ScenarioConfig(duration_s=2.5, predictor_model=str(small_region_model))
+    result = run_scenario(3, "predict", config)
+    assert result.mode == "predict" and result.separation_violations == 0
+    assert 0.0 <= result.prediction_slowed_s <= 2.5
+    with pytest.raises(ValueError, match="default-model"):
+        run_scenario(3, "predict", ScenarioConfig(duration_s=0.5))
+
+
+def test_predict_runs_are_stamped_with_the_predictor_and_its_model(tmp_path):
+    for name in ("services/safety_fis/monitor.py", "services/predictor/forest.py"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("x = 1\n")
+    model = tmp_path / "model.npz"
+    model.write_bytes(b"model 1")
+    with_model = code_digest(tmp_path, predictor_model=model)
+    assert with_model != code_digest(tmp_path)
+    (tmp_path / "services/predictor/forest.py").write_text("x = 2\n")
+    assert code_digest(tmp_path, predictor_model=model) != with_model
+    forest_changed = code_digest(tmp_path, predictor_model=model)
+    model.write_bytes(b"model 2")
+    assert code_digest(tmp_path, predictor_model=model) != forest_changed
+
+
+def test_other_modes_runs_are_taken_up_whichever_model_is_named(tmp_path):
+    config = ScenarioConfig(duration_s=0.5)
+    journal = Journal(tmp_path / "runs.jsonl", config)
+    run_many([4], ("fis",), config, journal=journal)
+    model = tmp_path / "model.npz"
+    model.write_bytes(b"a model")
+    named = ScenarioConfig(duration_s=0.5, predictor_model=str(model))
+    assert set(Journal(journal.path, named).done()) == {(4, "fis")}
+    assert Journal(journal.path, named).code("predict") != journal.code("fis")

@@ -29,7 +29,7 @@ from common.robot_model import sia5d
 from services.predictor.labelling import NO_REGION, LabelConfig, hand_points
 from services.predictor.recording import ReachMark, Recording, RecordingBuilder, RegionVolumes
 from services.robot_bridge.trajectory import default_sia5d_task
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
+from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, person_points
 from services.sensor_fusion.settings import SensorFusionSettings
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.mocap import MocapReplay, parse_trial_name, read_vicon_csv
@@ -96,10 +96,7 @@ class SimulatedRecorder:
                 t,
                 frames.temperature_c["thermal"],
             )
-            # Thinned as sensor fusion thins the points it publishes: what the predictor sees.
-            worker = [c.points[thin_points(c.points, MESSAGE_VOXEL_M)]
-                      for c in perception.clusters if c.label != "not_person"]  # fmt: skip
-            points = np.vstack(worker) if worker else np.zeros((0, 3), np.float32)
+            points = person_points(perception.clusters, MESSAGE_VOXEL_M)
             builder.add_frame(t, points, _truth_hand(frames.truth.keypoints, episode, t))
             for stage, ms in perception.stage_ms.items():
                 stage_ms[stage] = stage_ms.get(stage, 0.0) + ms / n

@@ -10,6 +10,9 @@ distance in place of perception and S at its floor B + C + Z_S + Z_R, the least 
 monitor of this family that never overestimates the distance reaches in these scenarios;
 `floor` the same floor of S on perception (alpha held at 0; an analysis, not a monitor), so
 that the gap between the FIS and the bound splits into the velocity terms and perception.
+`predict` is the FIS with the reach predictor in the loop, on the region model of
+--predictor-model (`python -m services.predictor default-model` makes it): what slowing
+before a predicted reach costs and buys, against the FIS on the same seeds.
 Prints the aggregates and writes summary.json, report.md and the plots to --out: figs. 15
 and 17 from a FIS run, fig. 18 when a seed ran in both the FIS and the constant mode; the
 last line names what was written. Exit code 1 if any run broke the separation invariant or
@@ -34,6 +37,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from services.predictor.settings import DEFAULT_MODEL
 from tools.progress import print_progress
 from tools.scenarios.closed_loop import MODES, ScenarioConfig
 from tools.scenarios.report import (
@@ -80,7 +84,10 @@ def _parser(prog: str, description: str) -> argparse.ArgumentParser:
     parser.add_argument("--modes", default="fis,constant",
                         help="comma-separated, from fis, constant, ideal (the bound: true "
                         "distance, S at its floor) and floor (perception, S at its floor: "
-                        "an analysis, not a monitor)")  # fmt: skip
+                        "an analysis, not a monitor) and predict (the FIS with the reach "
+                        "predictor)")  # fmt: skip
+    parser.add_argument("--predictor-model", type=Path, default=DEFAULT_MODEL,
+                        help="the region model of the predict mode")  # fmt: skip
     parser.add_argument("--duration", type=_number(float, 0.0, True),
                         default=ScenarioConfig.duration_s, help="seconds per scenario")  # fmt: skip
     parser.add_argument("--latency", type=_number(float, 0.0, False),
@@ -114,7 +121,12 @@ def main(
     if not modes or any(m not in MODES for m in modes):
         print(f"need --modes from {','.join(MODES)}", file=sys.stderr)
         return 2
-    config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency)
+    if "predict" in modes and not args.predictor_model.is_file():
+        print(f"the predict mode needs a region model: no file {args.predictor_model} (python "
+              "-m services.predictor default-model makes one)", file=sys.stderr)  # fmt: skip
+        return 2
+    config = ScenarioConfig(duration_s=args.duration, latency_s=args.latency,
+                            predictor_model=str(args.predictor_model))  # fmt: skip
     path = args.out / "runs.jsonl"
     try:
         if args.reproduce is not None:

@@ -1,14 +1,14 @@
 """One closed-loop scenario, in process and in lockstep: simulator, perception, safety, robot.
 
-Consumes a seed, the safety mode (fis, the constant ISO/TS 15066 baseline, the ideal bound
-or the floor analysis) and the scenario settings; produces the run's time series and
-metrics. Every frame period (30 Hz) the simulated cell is rendered around the robot's
-current pose, the perception pipeline finds the people and the tracked closest pair, the
-safety monitor decides the speed override, and the robot controller advances through the
-frame period in control periods (125 Hz) with the same gate, watchdog and governor as the
-robot bridge. The override computed from a frame is applied `latency_s` after that frame's
-capture: the loop's reaction time, which the monitor's T_R must cover. Deterministic for a
-seed: no clock, no threads, no bus.
+Consumes a seed, the safety mode (fis, the constant ISO/TS 15066 baseline, the ideal bound,
+the floor analysis, or predict: the FIS with the reach predictor) and the scenario
+settings; produces the run's time series and metrics. Every frame period (30 Hz) the
+simulated cell is rendered around the robot's current pose, the perception pipeline finds
+the people and the tracked closest pair, the safety monitor decides the speed override, and
+the robot controller advances through the frame period in control periods (125 Hz) with the
+same gate, watchdog and governor as the robot bridge. The override computed from a frame is
+applied `latency_s` after that frame's capture: the loop's reaction time, which the
+monitor's T_R must cover. Deterministic for a seed: no clock, no threads, no bus.
 
 The ideal mode is not a monitor but the bound any monitor of this family meets: perception
 replaced by the simulator's true distance and alpha at 0, so S is its floor B + C + Z_S +
@@ -19,6 +19,12 @@ perception with alpha held at 0, so S is the same floor (B larger only when the 
 braking distance is). Between it and the FIS is what the velocity terms cost; between it
 and the ideal bound, what perception costs.
 
+The predict mode is the FIS monitor with the reach-region predictor in the loop (F-PREMO:
+the worker's points of every frame into the region model of `predictor_model`), as the
+safety FIS takes its predictions: k is also at most k(d_region) when a reach is predicted
+into a region the robot's path over T_R + T_S comes near. Between it and the FIS is what
+slowing before the hand gets there costs and what it buys.
+
 The scenario (randomised by the seed): a worker with a random body walks in, works at the
 table (reaches into the six boxes, a screwdriver in hand at times) near the robot, and walks
 out; the mannequin, coat rack and tools are in the cell or not, at random.
@@ -28,21 +34,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
 from common.robot_model import sia5d
+from services.predictor.features import FeatureConfig
+from services.predictor.model import RegionModel
+from services.predictor.predictor import RegionPredictor
 from services.robot_bridge.arbiter import OverrideArbiter
 from services.robot_bridge.controller import SimulatedController
 from services.robot_bridge.speed_governor import SpeedGovernor
 from services.robot_bridge.trajectory import default_sia5d_task
 from services.safety_fis.monitor import (
+    PREDICTED_REACH,
     ClosestMeasurement,
     Decision,
     MonitorConfig,
+    ReachPrediction,
     RobotStatus,
     SafetyMonitor,
+    horizon_s,
+    path_spheres,
     velocity_sigma,
 )
 from services.safety_fis.separation import (
@@ -51,7 +65,8 @@ from services.safety_fis.separation import (
     speed_override,
 )
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline
+from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, person_points
+from services.sensor_fusion.settings import SensorFusionSettings
 from services.sensor_fusion.tracking import robot_motion
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.motion import Delayed
@@ -59,8 +74,10 @@ from services.workcell_sim.worker import Worker
 from services.workcell_sim.world import Workcell
 from tools.simcell import depth_cameras, pinhole, robot_geometry
 
-Mode = Literal["fis", "constant", "ideal", "floor"]
-MODES: tuple[Mode, ...] = ("fis", "constant", "ideal", "floor")
+Mode = Literal["fis", "constant", "ideal", "floor", "predict"]
+MODES: tuple[Mode, ...] = ("fis", "constant", "ideal", "floor", "predict")
+# The predictor takes the worker's points as sensor fusion publishes them (thinned).
+MESSAGE_VOXEL_M = SensorFusionSettings.model_fields["message_voxel_m"].default
 
 
 @dataclass(frozen=True)
@@ -76,6 +93,9 @@ class ScenarioConfig:
     watchdog_timeout_s: float = 0.1
     decoy_probability: float = 0.5
     detector_interval_s: float = 0.5
+    # The region model of the predict mode (python -m services.predictor default-model).
+    # Not a setting of the other modes: their journaled runs do not depend on it.
+    predictor_model: str = ""
 
 
 NEAR_STOP_K = 0.01  # applied k below this: stopped or crawling
@@ -128,6 +148,8 @@ class ScenarioResult:
     # Stopped or crawling (applied k below NEAR_STOP_K): k(d) is flat at S, so a robot held
     # just outside S creeps at k of 1e-4 and would count as moving.
     near_stop_time_s: float = math.nan
+    # The override decided lower on a predicted reach than on the distance (predict mode).
+    prediction_slowed_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -158,6 +180,7 @@ class ClosedLoop:
         if mode == "floor":  # S at its floor on a new track too: an analysis, not a monitor
             monitor_config = replace(monitor_config, max_velocity_sigma=math.inf)
         self.monitor = SafetyMonitor(monitor_config, _NoRisk() if mode == "floor" else None)
+        self.predictor = reach_predictor(config.predictor_model) if mode == "predict" else None
         # The background: the empty cell with the robot at its initial pose (the worker and
         # the decoys are brought in later, as a service that starts first would see it).
         empty = Workcell(None, seed=seed + 1, decoys=False)
@@ -205,6 +228,29 @@ class ClosedLoop:
             motion.sphere_gaps, motion.sphere_approach,
         )  # fmt: skip
 
+    def predict(self, perception, spheres, t: float) -> ReachPrediction | None:
+        """The predictor's region of this frame (F-PREMO eq. 2: of the predicted set, the
+        one closest to the robot), as the safety FIS takes it; None without a predictor or
+        while its feature history fills."""
+        if self.predictor is None:
+            return None
+        points = person_points(perception.clusters, MESSAGE_VOXEL_M)
+        prediction = self.predictor.update(t, points, spheres)
+        if prediction is None:
+            return None
+        return ReachPrediction(t, prediction.region_closest_to_robot, prediction.region_volume)
+
+    def robot_status(self, t: float, q, q_dot, spheres, with_path: bool) -> RobotStatus:
+        """The robot as the safety FIS knows it; `with_path`: also its link spheres along
+        the reaction-and-stopping horizon (what a predicted reach is judged by)."""
+        config = self.config
+        status = RobotStatus(t, config.stop_time_s, rise_rate_per_s=config.rise_rate_per_s,
+                             control_period_s=1.0 / config.control_rate_hz)  # fmt: skip
+        if not with_path:
+            return status
+        horizon = horizon_s(self.monitor.config.separation, status, self.monitor.reaction_time_s())
+        return replace(status, spheres_ahead=path_spheres(self.model, spheres, q, q_dot, horizon))
+
     def advance(self, t0: float, t1: float) -> None:
         """Control periods from t0 to t1: overrides that are due, gate, watchdog, governor."""
         period = 1.0 / self.config.control_rate_hz
@@ -242,7 +288,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
     series = Series()
     frame_dt = 1.0 / config.frame_rate_hz
     frame_margins, overestimates = [], []
-    stop_s = fail_safe_s = reduced_s = present_s = near_stop_s = 0.0
+    stop_s = fail_safe_s = reduced_s = present_s = near_stop_s = predicted_s = 0.0
     floor_s = protective_separation(0.0, 0.0, 0.0, loop.monitor.config.separation).s
     for i in range(round(config.duration_s / frame_dt)):
         t = i * frame_dt
@@ -258,10 +304,11 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
             spheres = np.column_stack([centres, radii])
             perception = loop.pipeline.process(frames.depth_mm, spheres, links, t,
                                                frames.temperature_c["thermal"])  # fmt: skip
-            robot = RobotStatus(t, config.stop_time_s, rise_rate_per_s=config.rise_rate_per_s,
-                                control_period_s=1.0 / config.control_rate_hz)  # fmt: skip
+            prediction = loop.predict(perception, spheres, t)
+            robot = loop.robot_status(t, q, q_dot, spheres, with_path=prediction is not None)
             measured = loop.measurement(perception, q, q_dot, spheres, links, t)
-            decision = loop.monitor.decide(measured, robot, t)
+            decision = loop.monitor.decide(measured, robot, t, prediction)
+            predicted_s += frame_dt if decision.reason.startswith(PREDICTED_REACH) else 0.0
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
         s_true = decision.terms.s if decision.terms else floor_s
@@ -304,7 +351,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         cycles=loop.controller.tau / task.period, worker_present_s=present_s, series=series,
         stop_fail_safe_s=fail_safe_s, min_true_margin_m=min(loop.true_margins, default=math.inf),
         max_distance_overestimate_m=max(overestimates, default=-math.inf),
-        near_stop_time_s=near_stop_s,
+        near_stop_time_s=near_stop_s, prediction_slowed_s=predicted_s,
     )  # fmt: skip
 
 
@@ -316,6 +363,15 @@ def ideal_decision(true_distance_m: float | None, params: SeparationParameters) 
     distance = max(0.0, true_distance_m)
     k = speed_override(distance, terms.s, params.nu)
     return Decision(k, "fis", "ideal: true distance, S at its floor", terms, distance, 0.0)
+
+
+def reach_predictor(model_path: str) -> RegionPredictor:
+    """The predict mode's predictor, on the region model at `model_path`."""
+    if not model_path:
+        raise ValueError("the predict mode needs a region model (predictor_model); "
+                         "python -m services.predictor default-model makes one")  # fmt: skip
+    model = RegionModel.load(Path(model_path), expected=FeatureConfig())
+    return RegionPredictor(model)
 
 
 class _NoRisk:

@@ -49,7 +49,8 @@ def _metrics(result: ScenarioResult) -> dict:
 
 # What a scenario runs: the simulator, perception (with the detector's weights), the safety
 # monitor, the robot bridge and the scenario runner. The predictor and the offline tools are
-# left out, so work on them does not void a journal of closed-loop runs.
+# left out, so work on them does not void a journal of closed-loop runs; the predict mode's
+# runs depend on the predictor and its model too.
 SCENARIO_CODE = (
     "common",
     "services/robot_bridge",
@@ -63,25 +64,33 @@ SCENARIO_CODE = (
 )
 
 
+PREDICTOR_CODE = ("services/predictor",)
+
+
 COMPUTING_LIBRARIES = ("numpy", "scipy", "torch", "numba", "llvmlite",
                        "opencv-python-headless", "filterpy")  # fmt: skip
 
 
-def code_digest(root: Path = REPOSITORY) -> str:
+def code_digest(root: Path = REPOSITORY, predictor_model: Path | None = None) -> str:
     """Digest of what a scenario runs: every file of `SCENARIO_CODE` (code, robot spheres,
     detector weights) and the versions of the libraries that compute: a journal's results
-    are reused only by the same code."""
+    are reused only by the same code. With `predictor_model` (the predict mode), also the
+    predictor's code and that model file."""
     digest = hashlib.sha256()
     digest.update(f"python {platform.python_version()}".encode())
     for package in COMPUTING_LIBRARIES:
         digest.update(f"{package} {_version(package)}".encode())
-    for entry in SCENARIO_CODE:
+    entries = SCENARIO_CODE + (PREDICTOR_CODE if predictor_model is not None else ())
+    for entry in entries:
         top = root / entry
         paths = [top] if top.is_file() else sorted(top.rglob("*"))
         for path in paths:
             if path.is_file() and "__pycache__" not in path.parts:
                 digest.update(str(path.relative_to(root)).encode())
                 digest.update(path.read_bytes())
+    if predictor_model is not None:
+        digest.update(b"region model")
+        digest.update(predictor_model.read_bytes())
     return digest.hexdigest()[:16]
 
 
@@ -99,14 +108,24 @@ class Journal:
     def __init__(self, path: Path, config: ScenarioConfig, fresh: bool = False) -> None:
         self.path = path
         self.config = config
-        self._stamp = {"code": code_digest(), "config": asdict(config)}
+        self._settings = journal_settings(config)
+        self._codes: dict[bool, str] = {}
         if fresh and path.exists():
             path.unlink()
 
+    def code(self, mode: str) -> str:
+        """The digest of the code a run of `mode` runs (predict: the predictor and its model
+        besides)."""
+        predicts = mode == "predict"
+        if predicts not in self._codes:
+            model = Path(self.config.predictor_model) if predicts else None
+            self._codes[predicts] = code_digest(predictor_model=model)
+        return self._codes[predicts]
+
     def done(self) -> dict[tuple[int, str], ScenarioResult]:
         """The runs already journaled by this code with these settings (without series)."""
-        code = self._stamp["code"]
-        return {key: result for key, (digest, result) in self.entries().items() if digest == code}
+        return {key: result for key, (digest, result) in self.entries().items()
+                if digest == self.code(key[1])}  # fmt: skip
 
     def entries(self) -> dict[tuple[int, str], tuple[str, ScenarioResult]]:
         """Every run journaled with these settings, by any code: (its code digest, result)."""
@@ -118,7 +137,7 @@ class Journal:
                 entry = json.loads(line)
             except json.JSONDecodeError:  # a line cut short when the last run was stopped
                 continue
-            if entry.get("config") == self._stamp["config"] and "result" in entry:
+            if entry.get("config") == self._settings and "result" in entry:
                 result = ScenarioResult(**entry["result"], series=Series())
                 runs[(result.seed, result.mode)] = (entry.get("code"), result)
         return runs
@@ -127,7 +146,15 @@ class Journal:
         metrics = _metrics(result)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self.path.open("a") as file:
-            file.write(json.dumps({**self._stamp, "result": metrics}) + "\n")
+            stamp = {"code": self.code(result.mode), "config": self._settings}
+            file.write(json.dumps({**stamp, "result": metrics}) + "\n")
+
+
+def journal_settings(config: ScenarioConfig) -> dict:
+    """The settings a journaled run is stamped with: all but the predict mode's model, which
+    is in that mode's code digest instead (so the other modes' runs are taken up whether a
+    model is named or not, and a model by another path is the same model)."""
+    return {k: v for k, v in asdict(config).items() if k != "predictor_model"}
 
 
 def run_many(
@@ -181,6 +208,7 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "mean_stop_time_s": float(np.mean([r.stop_time_s for r in runs])),
             "mean_stop_fail_safe_s": float(np.mean([r.stop_fail_safe_s for r in runs])),
             "mean_reduced_time_s": float(np.mean([r.reduced_time_s for r in runs])),
+            "mean_prediction_slowed_s": _journaled(np.mean, [r.prediction_slowed_s for r in runs]),
             "mean_cycles": cycles,
             "cycle_time_ratio": free_cycles / cycles if cycles > 0 else math.inf,
         }
@@ -399,7 +427,32 @@ def _markdown(summary: dict) -> str:
             f"{floor['floor_cycle_time_ratio']:.2f}x. Between it and the FIS is what the "
             f"velocity terms cost, between it and the ideal bound what perception costs.",
         ]
+    lines += _predict_lines(summary)
     return "\n".join(lines) + "\n"
+
+
+def _predict_lines(summary: dict) -> list[str]:
+    modes = summary["modes"]
+    if "predict" not in modes:
+        return []
+    predict = modes["predict"]
+    text = (f"The predict mode (the FIS with the reach predictor in the loop): a predicted "
+            f"reach lowered the override {predict['mean_prediction_slowed_s']:.2f} s a run on "
+            f"average; {_outcome(predict, summary.get('predict_vs_constant'))}.")  # fmt: skip
+    if "fis" in modes:
+        text += f" The FIS alone: {_outcome(modes['fis'], summary.get('fis_vs_constant'))}."
+    return ["", text]
+
+
+def _outcome(m: dict, versus: dict | None) -> str:
+    reduction = (
+        ""
+        if versus is None
+        else (f"stop time {100 * versus['stop_time_reduction']:.1f} % lower than constant S, ")
+    )
+    return (f"{reduction}{m['mean_stop_time_s']:.2f} s stopped, {m['mean_cycles']:.3f} "
+            f"cycles, least true distance while moving {m['min_true_distance_moving_m']:.3f} "
+            f"m, least true d-S {m['min_true_margin_m']:.3f} m")  # fmt: skip
 
 
 def _example(results: list[ScenarioResult]) -> tuple[ScenarioResult, ...]:
