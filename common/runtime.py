@@ -179,6 +179,11 @@ class MessagePublisher:
         self._seq = 0
         self.closed = False
 
+    @property
+    def blocks(self) -> bool:
+        """Whether a put waits on congestion (rather than dropping the sample)."""
+        return self._publisher.congestion_control == zenoh.CongestionControl.BLOCK
+
     def next_seq(self) -> int:
         self._seq += 1
         return self._seq
@@ -250,12 +255,15 @@ class ServiceRuntime:
 
     # -- streams -----------------------------------------------------------------------------
 
-    def publisher(self, key: str, name: str, *, express: bool = False) -> MessagePublisher:
-        """A publisher for a latest-value stream: on congestion, drop rather than block."""
+    def publisher(
+        self, key: str, name: str, *, express: bool = False, block: bool = False
+    ) -> MessagePublisher:
+        """A publisher for a latest-value stream: on congestion, drop rather than block.
+        `block`: wait instead, for a stream whose every sample is awaited (a lockstep
+        simulator's frames: one dropped would hold the loop until its timeout)."""
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         publisher = self.session.declare_publisher(
-            key,
-            congestion_control=zenoh.CongestionControl.DROP,
-            express=express,
+            key, congestion_control=congestion, express=express
         )
         wrapper = MessagePublisher(publisher, name, self.counters)
         self._declared.append(wrapper)

@@ -4,7 +4,8 @@ Consumes `hrc/{cell}/robot/state` (the robot's link spheres, to render it) and, 
 with `--lockstep-await-override`, `hrc/{cell}/safety/override`. Produces, per frame set,
 `sensors/{camera}/depth` for each depth camera, `sensors/{camera}/thermal`, and
 `sim/truth`; `sensors/{camera}/info` is published at start and answered as a queryable; in
-lockstep it also produces the `sim/clock` tick that the robot bridge advances on.
+lockstep it also produces the `sim/clock` tick that the robot bridge advances on, and its
+frames wait on congestion rather than being dropped (each frame set's override is awaited).
 """
 
 from __future__ import annotations
@@ -77,18 +78,18 @@ class WorkcellSim:
         self._last_frame_stamp_ns = -1
         cell = settings.cell
         cameras = self._world.rig
+        # In lockstep every frame set is awaited (its override), so none may be dropped.
+        block = settings.clock == "lockstep"
         self._depth_pubs = {
             c.camera_id: runtime.publisher(keys.depth(cell, c.camera_id), f"depth.{c.camera_id}",
-                                           express=True)
+                                           express=True, block=block)
             for c in cameras if c.kind == "depth"
         }  # fmt: skip
         self._thermal_pubs = {
-            c.camera_id: runtime.publisher(
-                keys.thermal(cell, c.camera_id), f"thermal.{c.camera_id}", express=True
-            )
-            for c in cameras
-            if c.kind == "thermal"
-        }
+            c.camera_id: runtime.publisher(keys.thermal(cell, c.camera_id),
+                                           f"thermal.{c.camera_id}", express=True, block=block)
+            for c in cameras if c.kind == "thermal"
+        }  # fmt: skip
         self._truth_pub = runtime.publisher(keys.truth(cell), "truth")
         # The simulated worker marks the start of each reach, as a real one would press a
         # button while recording training data for the predictor.

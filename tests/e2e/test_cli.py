@@ -193,6 +193,15 @@ def test_the_closed_loop_benchmark_shows_its_own_defaults():
     assert "(default: 1000)" in result.stdout and "(default: out/closed_loop)" in result.stdout
 
 
+def test_the_predict_mode_names_the_model_it_lacks_and_how_to_make_one(tmp_path):
+    missing = tmp_path / "no_model.npz"
+    result = _run("tools.scenarios", "--modes", "fis,predict", "--predictor-model",
+                  str(missing), "--out", str(tmp_path))  # fmt: skip
+    assert result.returncode == 2 and f"no file {missing}" in result.stderr
+    assert "services.predictor default-model" in result.stderr
+    assert not (tmp_path / "runs.jsonl").exists()
+
+
 def test_scenarios_reproduce_needs_runs_to_run_again(tmp_path):
     result = _run("tools.scenarios", "--reproduce", "2", "--out", str(tmp_path))
     assert result.returncode == 2 and "no runs with these settings" in result.stderr

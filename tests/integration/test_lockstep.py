@@ -125,3 +125,18 @@ def test_a_tick_lost_before_the_bridge_listens_is_sent_again():
         assert sim_runtime.counters.get("lockstep_timeouts") == 0
     rb_thread.join(5)
     session.close()
+
+
+def test_in_lockstep_no_frame_is_dropped_on_congestion_and_in_realtime_none_waits():
+    """A lockstep frame set dropped on congestion would hold the loop until its timeout (its
+    override is awaited); in realtime a late frame is better dropped than waited for."""
+    session = open_session(None)
+    for clock, blocks in (("lockstep", True), ("realtime", False)):
+        settings = WorkcellSimSettings(cell=CELL, instance=f"sim-{clock}", mode="peer",
+                                       clock=clock, seed=3)  # fmt: skip
+        with ServiceRuntime("workcell_sim", settings, session=session) as runtime:
+            sim = WorkcellSim(runtime, settings)
+            frames = [*sim._depth_pubs.values(), *sim._thermal_pubs.values()]
+            assert len(frames) == 3 and all(p.blocks == blocks for p in frames)
+            assert not sim._truth_pub.blocks
+    session.close()

@@ -109,7 +109,10 @@ class Journal:
         self.path = path
         self.config = config
         self._settings = journal_settings(config)
-        self._codes: dict[bool, str] = {}
+        # Taken now: runs journaled later are of the code as it was when they started.
+        self._codes = {False: code_digest()}
+        if config.predictor_model and Path(config.predictor_model).is_file():
+            self._codes[True] = code_digest(predictor_model=Path(config.predictor_model))
         if fresh and path.exists():
             path.unlink()
 
