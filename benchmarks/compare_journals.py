@@ -1,16 +1,17 @@
-"""The FIS runs of one scenario journal against the constant-S runs of another, same seeds.
+"""The runs of one mode of a scenario journal beside the baseline runs of another, same seeds.
 
-When a change alters what the FIS computes but not the constant baseline (checked with
-`python -m tools.scenarios --out BASELINE --reproduce N`: the baseline's runs come back
-identical), only the FIS mode needs running again. This puts the FIS runs of --fis beside
-the baseline's constant runs of --baseline on the seeds both hold, and prints the same
-aggregates and goal ratios as the scenario report. Runs of any code are taken; the code
-digests of both are printed, and whether they are the code checked out's (if not,
-`--reproduce N` on a journal shows whether this code gives the same runs).
+When a change alters what one mode computes but not the others (checked with `python -m
+tools.scenarios --out BASELINE --reproduce N`: the baseline's runs come back identical),
+only that mode needs running again. This puts the runs of --mode (fis by default; predict,
+the FIS with the reach predictor, or any other) of --runs beside the constant-S runs of
+--baseline on the seeds both hold, and beside the baseline's FIS runs too when the mode is
+not fis, and prints the same aggregates and goal ratios as the scenario report. Runs of any
+code are taken; their code digests are printed beside the code checked out's (where they
+differ, `--reproduce N` on a journal shows whether this code gives the same runs).
 
-    python benchmarks/compare_journals.py \\
-        --fis docs/reports/closed_loop/fis_1000_new_track \\
-        --baseline docs/reports/closed_loop/both_1000_next
+    python benchmarks/compare_journals.py --mode predict \\
+        --runs docs/reports/closed_loop/predict_1000 \\
+        --baseline docs/reports/closed_loop/both_1000_travel
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from tools.scenarios.closed_loop import ScenarioConfig, ScenarioResult
+from tools.scenarios.closed_loop import MODES, ScenarioConfig, ScenarioResult
 from tools.scenarios.report import Journal, code_digest, summarise
 
 
@@ -33,27 +34,32 @@ def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--fis", type=Path, required=True, help="folder of the FIS journal")
+    parser.add_argument("--runs", type=Path, required=True,
+                        help="folder of the journal with the runs of --mode")  # fmt: skip
+    parser.add_argument("--mode", choices=MODES, default="fis", help="the mode compared")
     parser.add_argument("--baseline", type=Path, required=True,
-                        help="folder of the journal with the constant-S runs")  # fmt: skip
+                        help="folder of the journal of the constant-S (and FIS) runs")  # fmt: skip
     args = parser.parse_args()
+    if args.mode == "constant":
+        parser.error("--mode constant is the baseline itself")
     config = ScenarioConfig()
-    fis = _runs(args.fis, "fis", config)
-    baseline = _runs(args.baseline, "constant", config)
-    seeds = sorted(fis.keys() & baseline.keys())
+    compared = _runs(args.runs, args.mode, config)
+    baselines = [("constant", _runs(args.baseline, "constant", config))]
+    if args.mode != "fis":
+        baselines.append(("fis", _runs(args.baseline, "fis", config)))
+    seeds = sorted(set(compared).intersection(*(runs for _, runs in baselines)))
     if not seeds:
-        print("no seed has a FIS run in --fis and a constant run in --baseline", file=sys.stderr)
+        print(f"no seed has a {args.mode} run in --runs and a "
+              f"{' and a '.join(name for name, _ in baselines)} run in --baseline",
+              file=sys.stderr)  # fmt: skip
         return 2
-    summary = summarise([run[s][1] for s in seeds for run in (fis, baseline)], config)
-    this_code = code_digest()
-    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}); this code is {this_code[:12]}")
-    for name, runs, folder in (("FIS", fis, args.fis), ("constant", baseline, args.baseline)):
+    sets = [(args.mode, compared, args.runs)] + [(n, r, args.baseline) for n, r in baselines]
+    summary = summarise([runs[s][1] for s in seeds for _, runs, _ in sets], config)
+    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}); this code is {code_digest()[:12]}"
+          " (the predict mode's runs: also the predictor and its model)")  # fmt: skip
+    for name, runs, folder in sets:
         digests = Counter(runs[s][0][:12] for s in seeds)
         print(f"  {name} runs from {folder}, by code {dict(digests)}")
-    others = sum(fis[s][0] != this_code for s in seeds)
-    if others:
-        print(f"note: {others} of the FIS runs are not this code's; `python -m tools.scenarios "
-              f"--out {args.fis} --reproduce N` shows whether it gives the same runs")  # fmt: skip
     print(json.dumps(summary, indent=2, default=str))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0
