@@ -26,8 +26,9 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from services.predictor.settings import DEFAULT_MODEL
 from tools.scenarios.closed_loop import MODES, ScenarioConfig, ScenarioResult
-from tools.scenarios.report import Journal, code_digest, summarise
+from tools.scenarios.report import Journal, summarise
 
 
 def main() -> int:
@@ -39,10 +40,12 @@ def main() -> int:
     parser.add_argument("--mode", choices=MODES, default="fis", help="the mode compared")
     parser.add_argument("--baseline", type=Path, required=True,
                         help="folder of the journal of the constant-S (and FIS) runs")  # fmt: skip
+    parser.add_argument("--predictor-model", type=Path, default=DEFAULT_MODEL,
+                        help="the predict runs' region model (this code's digest)")  # fmt: skip
     args = parser.parse_args()
     if args.mode == "constant":
         parser.error("--mode constant is the baseline itself")
-    config = ScenarioConfig()
+    config = ScenarioConfig(predictor_model=str(args.predictor_model))
     compared = _runs(args.runs, args.mode, config)
     baselines = [("constant", _runs(args.baseline, "constant", config))]
     if args.mode != "fis":
@@ -55,11 +58,17 @@ def main() -> int:
         return 2
     sets = [(args.mode, compared, args.runs)] + [(n, r, args.baseline) for n, r in baselines]
     summary = summarise([runs[s][1] for s in seeds for _, runs, _ in sets], config)
-    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]}); this code is {code_digest()[:12]}"
-          " (the predict mode's runs: also the predictor and its model)")  # fmt: skip
+    print(f"{len(seeds)} seeds ({seeds[0]} to {seeds[-1]})")
+    journal = Journal(args.runs / "runs.jsonl", config)
     for name, runs, folder in sets:
         digests = Counter(runs[s][0][:12] for s in seeds)
-        print(f"  {name} runs from {folder}, by code {dict(digests)}")
+        this_code = journal.code(name)
+        print(f"  {name} runs from {folder}, by code {dict(digests)}; this code: "
+              f"{this_code[:12] if this_code else 'unknown (no region model)'}")  # fmt: skip
+        others = sum(runs[s][0] != this_code for s in seeds)
+        if others:
+            print(f"  note: {others} of them are not this code's; `python -m tools.scenarios "
+                  f"--out {folder} --reproduce N` shows if it gives the same runs")  # fmt: skip
     print(json.dumps(summary, indent=2, default=str))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0

@@ -259,8 +259,10 @@ class ServiceRuntime:
         self, key: str, name: str, *, express: bool = False, block: bool = False
     ) -> MessagePublisher:
         """A publisher for a latest-value stream: on congestion, drop rather than block.
+
         `block`: wait instead, for a stream whose every sample is awaited (a lockstep
-        simulator's frames: one dropped would hold the loop until its timeout)."""
+        simulator's frames: one dropped would hold the loop until its timeout).
+        """
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         publisher = self.session.declare_publisher(
             key, congestion_control=congestion, express=express

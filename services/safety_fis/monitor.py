@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from common.regions import box_to_spheres_distance, region_bounds
+from common.robot_model import RobotModel
 from services.safety_fis.fuzzy import RiskFactorFis
 from services.safety_fis.separation import (
     RobotLimits,
@@ -72,7 +73,6 @@ from services.safety_fis.separation import (
 
 Mode = Literal["fis", "constant", "fail_safe"]
 FloatArray = NDArray[np.float64]
-PREDICTED_REACH = "predicted reach"  # how a decision slowed by a region prediction begins
 
 
 @dataclass(frozen=True)
@@ -194,7 +194,7 @@ PATH_SAMPLES = (1 / 3, 2 / 3, 1.0)
 
 
 def path_spheres(
-    model, spheres_now: ArrayLike, q: ArrayLike, q_dot: ArrayLike, horizon: float,
+    model: RobotModel, spheres_now: ArrayLike, q: ArrayLike, q_dot: ArrayLike, horizon: float,
     base: ArrayLike | None = None,
 ) -> FloatArray:  # fmt: skip
     """The robot's link spheres (N, 4) now and at a third, two thirds and the end of
@@ -221,6 +221,7 @@ class Decision:
     d_dot: float = 0.0
     velocity_product: float = 0.0  # p_R_dot . p_H_dot
     temperature_c: float | None = None  # as the FIS took it (unknown: the assumed skin value)
+    predicted_reach: bool = False  # k lowered by a region prediction, below the distance's
 
 
 class SafetyMonitor:
@@ -420,13 +421,14 @@ class SafetyMonitor:
         if not math.isfinite(gap):
             raise ValueError(f"gap {gap} between the predicted region and the robot's path")
         terms = decision.terms or self._terms_since(prediction.capture_s)
-        reason = f"{PREDICTED_REACH} into region {prediction.region} ({gap:.2f} m from the robot)"
+        reason = f"predicted reach into region {prediction.region} ({gap:.2f} m from the robot)"
         if terms is None:
-            return replace(decision, k=0.0, reason=f"{reason}, nobody in view to judge it by")
+            return replace(decision, k=0.0, reason=f"{reason}, nobody in view to judge it by",
+                           predicted_reach=True)  # fmt: skip
         k_region = speed_override(gap, terms.s, self.config.separation.nu)
         if k_region >= decision.k:
             return decision
-        return replace(decision, k=k_region, reason=reason, terms=terms)
+        return replace(decision, k=k_region, reason=reason, terms=terms, predicted_reach=True)
 
     def _note_terms(self, capture_s: float, terms: SeparationTerms) -> None:
         """Keep S's terms of the newest capture; of one capture (replicas), the largest S."""

@@ -48,7 +48,10 @@ def thin_points(points: NDArray, voxel_m: float) -> NDArray[np.intp]:
     return np.sort(first)
 
 
-def person_points(clusters, voxel_m: float) -> NDArray:
+MESSAGE_VOXEL_M = 0.04  # the default voxel of the cluster points sensor fusion publishes
+
+
+def person_points(clusters, voxel_m: float = MESSAGE_VOXEL_M) -> NDArray:
     """The points of every cluster not ruled out as a person, thinned to one per voxel as
     sensor fusion publishes them: what the reach predictor takes as the worker."""
     kept = [c.points[thin_points(c.points, voxel_m)] for c in clusters if c.label != "not_person"]

@@ -7,6 +7,7 @@ from pathlib import Path
 from pydantic import Field, field_validator
 
 from common.settings import ServiceSettings
+from services.sensor_fusion.pipeline import MESSAGE_VOXEL_M
 from services.sensor_fusion.tracking import MotionModel
 
 
@@ -61,7 +62,7 @@ class SensorFusionSettings(ServiceSettings):
         0.02, gt=0, description="Depth frames this close in time form one frame set (s)."
     )
     message_voxel_m: float = Field(
-        0.04, gt=0, description="Voxel size of the cluster points published (m)."
+        MESSAGE_VOXEL_M, gt=0, description="Voxel size of the cluster points published (m)."
     )
     detector: bool = Field(
         True, description="Run the person detector (asynchronously) to label clusters."

@@ -239,15 +239,31 @@ def test_the_code_digest_covers_what_a_scenario_runs_and_not_the_predictor(tmp_p
 
 
 class _AlwaysReaching:
-    """Stands in for the region predictor: a reach into `region` predicted at every frame,
-    so that what is under test is how the loop takes a prediction, not a model."""
+    """Stands in for the region predictor: a reach into `region` predicted at every frame
+    with the worker in view ("no region" without), so that what is under test is how the
+    loop takes a prediction, not a model."""
 
     def __init__(self, region: int) -> None:
         self.region = region
+        self.stamps: list[float] = []
 
     def update(self, stamp_s, points, robot_spheres=None) -> Prediction:
+        self.stamps.append(stamp_s)
+        region = self.region if len(points) else -1
         labels, probabilities = (-1, self.region), np.array([0.0, 1.0])
-        return Prediction(stamp_s, labels, probabilities, self.region, self.region)
+        return Prediction(stamp_s, labels, probabilities, region, region)
+
+
+class _Counting:
+    """The real predictor, counting the predictions it makes."""
+
+    def __init__(self, predictor) -> None:
+        self.predictor, self.made = predictor, 0
+
+    def update(self, stamp_s, points, robot_spheres=None):
+        prediction = self.predictor.update(stamp_s, points, robot_spheres)
+        self.made += prediction is not None
+        return prediction
 
 
 def _region_nearest_the_robot() -> int:
@@ -261,19 +277,29 @@ def _region_nearest_the_robot() -> int:
 
 
 def test_a_predicted_reach_into_the_robots_way_slows_it_before_the_hand_is_there(monkeypatch):
-    region = _region_nearest_the_robot()
-    monkeypatch.setattr(closed_loop, "reach_predictor", lambda path: _AlwaysReaching(region))
+    predictors = []
+
+    def stand_in(path):
+        predictors.append(_AlwaysReaching(_region_nearest_the_robot()))
+        return predictors[-1]
+
+    monkeypatch.setattr(closed_loop, "reach_predictor", stand_in)
     config = ScenarioConfig(duration_s=4.0, predictor_model="stand-in")
     predicted, fis = run_scenario(3, "predict", config), run_scenario(3, "fis", config)
-    assert predicted.mode == "predict" and fis.prediction_slowed_s == 0.0
+    assert predicted.mode == "predict" and math.isnan(fis.prediction_slowed_s)
     assert predicted.prediction_slowed_s > 0.5
     assert predicted.cycles < fis.cycles
     assert predicted.separation_violations == 0 and predicted.contacts == 0
-    # Until the first frame a prediction lowered k the two runs are the same run.
+    # Until the first frame a prediction lowered k the two runs are the same run: with
+    # nobody in view the stand-in predicts no region, and the monitor is the FIS's.
     decided = np.array(predicted.series.k_decided) < np.array(fis.series.k_decided)
     first = int(np.argmax(decided))
-    assert decided.any()
+    assert decided.any() and first > 0.5 * config.frame_rate_hz
     assert predicted.series.distance[:first] == fis.series.distance[:first]
+    # It is slower before the hand could be there: the distance still above S then.
+    assert predicted.series.distance[first] > predicted.series.separation[first]
+    # A frame is decided with the prediction of the frame before (as the safety FIS has it).
+    assert predictors[0].stamps[0] == 0.0 and len(predictors[0].stamps) == len(fis.series.t)
 
 
 @pytest.fixture(scope="module")
@@ -286,11 +312,21 @@ def small_region_model(tmp_path_factory):
     return model.save(tmp_path_factory.mktemp("model") / "region_model.npz")
 
 
-def test_the_predict_mode_runs_the_predictor_on_a_region_model(small_region_model):
+def test_the_predict_mode_runs_the_predictor_on_a_region_model(small_region_model, monkeypatch):
+    counted = []
+
+    def counting(path):
+        counted.append(_Counting(real_predictor(path)))
+        return counted[-1]
+
+    real_predictor = closed_loop.reach_predictor
+    monkeypatch.setattr(closed_loop, "reach_predictor", counting)
     config = ScenarioConfig(duration_s=2.5, predictor_model=str(small_region_model))
     result = run_scenario(3, "predict", config)
     assert result.mode == "predict" and result.separation_violations == 0
     assert 0.0 <= result.prediction_slowed_s <= 2.5
+    # Once F(t) has its history (it reaches 18 frames back), every frame is predicted on.
+    assert counted[0].made >= 2.5 * config.frame_rate_hz - 18
     with pytest.raises(ValueError, match="default-model"):
         run_scenario(3, "predict", ScenarioConfig(duration_s=0.5))
 
@@ -319,3 +355,11 @@ def test_other_modes_runs_are_taken_up_whichever_model_is_named(tmp_path):
     named = ScenarioConfig(duration_s=0.5, predictor_model=str(model))
     assert set(Journal(journal.path, named).done()) == {(4, "fis")}
     assert Journal(journal.path, named).code("predict") != journal.code("fis")
+    # A predict run in the journal, opened without its model: not taken up, no error.
+    entry = json.loads(journal.path.read_text().splitlines()[0])
+    entry["result"]["mode"] = "predict"
+    with journal.path.open("a") as file:
+        file.write(json.dumps(entry) + "\n")
+    unnamed = Journal(journal.path, config)
+    assert unnamed.code("predict") is None and set(unnamed.done()) == {(4, "fis")}
+    assert set(unnamed.entries()) == {(4, "fis"), (4, "predict")}

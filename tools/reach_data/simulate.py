@@ -30,7 +30,6 @@ from services.predictor.labelling import NO_REGION, LabelConfig, hand_points
 from services.predictor.recording import ReachMark, Recording, RecordingBuilder, RegionVolumes
 from services.robot_bridge.trajectory import default_sia5d_task
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, person_points
-from services.sensor_fusion.settings import SensorFusionSettings
 from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.mocap import MocapReplay, parse_trial_name, read_vicon_csv
 from services.workcell_sim.worker import IdleMotion, Worker
@@ -38,7 +37,6 @@ from services.workcell_sim.world import MotionSource, Workcell
 from tools.simcell import depth_cameras, pinhole, robot_at
 
 FRAME_RATE_HZ = 30.0
-MESSAGE_VOXEL_M = SensorFusionSettings.model_fields["message_voxel_m"].default
 BACKGROUND_FRAMES = 12
 # UE ADL targets as regions: label per (task, side), and the box around a trial's target.
 UE_ADL_REGIONS = {("F", "L"): 0, ("F", "R"): 1, ("A", "L"): 2, ("A", "R"): 3}
@@ -96,7 +94,7 @@ class SimulatedRecorder:
                 t,
                 frames.temperature_c["thermal"],
             )
-            points = person_points(perception.clusters, MESSAGE_VOXEL_M)
+            points = person_points(perception.clusters)
             builder.add_frame(t, points, _truth_hand(frames.truth.keypoints, episode, t))
             for stage, ms in perception.stage_ms.items():
                 stage_ms[stage] = stage_ms.get(stage, 0.0) + ms / n

@@ -160,8 +160,14 @@ def _run(journal: Journal, seeds: range, modes: tuple[str, ...], args: argparse.
 
 
 def _reproduce(journal: Journal, count: int, jobs: int) -> int:
-    if not journal.entries():
+    entries = journal.entries()
+    if not entries:
         print(f"no runs with these settings in {journal.path} to run again", file=sys.stderr)
+        return 2
+    if any(mode == "predict" for _, mode in entries) and journal.code("predict") is None:
+        model = journal.config.predictor_model
+        print(f"{journal.path} holds predict runs: they need the region model, and there is "
+              f"no file {model} (--predictor-model)", file=sys.stderr)  # fmt: skip
         return 2
     runs = reproduce(journal, count, jobs, lambda d, t: print_progress(d, t, "again"))
     for run in runs:

@@ -20,10 +20,12 @@ braking distance is). Between it and the FIS is what the velocity terms cost; be
 and the ideal bound, what perception costs.
 
 The predict mode is the FIS monitor with the reach-region predictor in the loop (F-PREMO:
-the worker's points of every frame into the region model of `predictor_model`), as the
-safety FIS takes its predictions: k is also at most k(d_region) when a reach is predicted
-into a region the robot's path over T_R + T_S comes near. Between it and the FIS is what
-slowing before the hand gets there costs and what it buys.
+the worker's points of every frame into the region model of `predictor_model`): k is also
+at most k(d_region) when a reach is predicted into a region the robot's path over T_R + T_S
+comes near. A frame is decided with the prediction of the frame before, as the safety FIS
+has it: sensor fusion sends the closest pair before the worker's points, and the predictor
+works on those after. Between it and the FIS is what slowing before the hand gets there
+costs and what it buys.
 
 The scenario (randomised by the seed): a worker with a random body walks in, works at the
 table (reaches into the six boxes, a screwdriver in hand at times) near the robot, and walks
@@ -48,7 +50,6 @@ from services.robot_bridge.controller import SimulatedController
 from services.robot_bridge.speed_governor import SpeedGovernor
 from services.robot_bridge.trajectory import default_sia5d_task
 from services.safety_fis.monitor import (
-    PREDICTED_REACH,
     ClosestMeasurement,
     Decision,
     MonitorConfig,
@@ -66,7 +67,6 @@ from services.safety_fis.separation import (
 )
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS, CheckJob, PersonCheck
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, person_points
-from services.sensor_fusion.settings import SensorFusionSettings
 from services.sensor_fusion.tracking import robot_motion
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.motion import Delayed
@@ -76,8 +76,6 @@ from tools.simcell import depth_cameras, pinhole, robot_geometry
 
 Mode = Literal["fis", "constant", "ideal", "floor", "predict"]
 MODES: tuple[Mode, ...] = ("fis", "constant", "ideal", "floor", "predict")
-# The predictor takes the worker's points as sensor fusion publishes them (thinned).
-MESSAGE_VOXEL_M = SensorFusionSettings.model_fields["message_voxel_m"].default
 
 
 @dataclass(frozen=True)
@@ -148,7 +146,8 @@ class ScenarioResult:
     # Stopped or crawling (applied k below NEAR_STOP_K): k(d) is flat at S, so a robot held
     # just outside S creeps at k of 1e-4 and would count as moving.
     near_stop_time_s: float = math.nan
-    # The override decided lower on a predicted reach than on the distance (predict mode).
+    # The override decided lower on a predicted reach than on the distance (NaN: not the
+    # predict mode, or journaled before it was measured).
     prediction_slowed_s: float = math.nan
 
 
@@ -181,6 +180,7 @@ class ClosedLoop:
             monitor_config = replace(monitor_config, max_velocity_sigma=math.inf)
         self.monitor = SafetyMonitor(monitor_config, _NoRisk() if mode == "floor" else None)
         self.predictor = reach_predictor(config.predictor_model) if mode == "predict" else None
+        self.prediction: ReachPrediction | None = None  # the newest, of the frame before
         # The background: the empty cell with the robot at its initial pose (the worker and
         # the decoys are brought in later, as a service that starts first would see it).
         empty = Workcell(None, seed=seed + 1, decoys=False)
@@ -228,17 +228,16 @@ class ClosedLoop:
             motion.sphere_gaps, motion.sphere_approach,
         )  # fmt: skip
 
-    def predict(self, perception, spheres, t: float) -> ReachPrediction | None:
+    def predict(self, perception, spheres, t: float) -> None:
         """The predictor's region of this frame (F-PREMO eq. 2: of the predicted set, the
-        one closest to the robot), as the safety FIS takes it; None without a predictor or
-        while its feature history fills."""
+        one closest to the robot), as the safety FIS takes it, for the next frame's decision;
+        none while the feature history fills."""
         if self.predictor is None:
-            return None
-        points = person_points(perception.clusters, MESSAGE_VOXEL_M)
-        prediction = self.predictor.update(t, points, spheres)
-        if prediction is None:
-            return None
-        return ReachPrediction(t, prediction.region_closest_to_robot, prediction.region_volume)
+            return
+        points = person_points(perception.clusters)
+        made = self.predictor.update(t, points, spheres)
+        self.prediction = None if made is None else ReachPrediction(
+            t, made.region_closest_to_robot, made.region_volume)  # fmt: skip
 
     def robot_status(self, t: float, q, q_dot, spheres, with_path: bool) -> RobotStatus:
         """The robot as the safety FIS knows it; `with_path`: also its link spheres along
@@ -304,11 +303,12 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
             spheres = np.column_stack([centres, radii])
             perception = loop.pipeline.process(frames.depth_mm, spheres, links, t,
                                                frames.temperature_c["thermal"])  # fmt: skip
-            prediction = loop.predict(perception, spheres, t)
+            prediction = loop.prediction
             robot = loop.robot_status(t, q, q_dot, spheres, with_path=prediction is not None)
             measured = loop.measurement(perception, q, q_dot, spheres, links, t)
             decision = loop.monitor.decide(measured, robot, t, prediction)
-            predicted_s += frame_dt if decision.reason.startswith(PREDICTED_REACH) else 0.0
+            predicted_s += frame_dt if decision.predicted_reach else 0.0
+            loop.predict(perception, spheres, t)
         loop.seq += 1
         margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
         s_true = decision.terms.s if decision.terms else floor_s
@@ -351,7 +351,8 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         cycles=loop.controller.tau / task.period, worker_present_s=present_s, series=series,
         stop_fail_safe_s=fail_safe_s, min_true_margin_m=min(loop.true_margins, default=math.inf),
         max_distance_overestimate_m=max(overestimates, default=-math.inf),
-        near_stop_time_s=near_stop_s, prediction_slowed_s=predicted_s,
+        near_stop_time_s=near_stop_s,
+        prediction_slowed_s=predicted_s if mode == "predict" else math.nan,
     )  # fmt: skip
 
 

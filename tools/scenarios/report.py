@@ -110,20 +110,18 @@ class Journal:
         self.config = config
         self._settings = journal_settings(config)
         # Taken now: runs journaled later are of the code as it was when they started.
-        self._codes = {False: code_digest()}
-        if config.predictor_model and Path(config.predictor_model).is_file():
-            self._codes[True] = code_digest(predictor_model=Path(config.predictor_model))
+        model = Path(config.predictor_model) if config.predictor_model else None
+        self._codes = {
+            "scenario": code_digest(),
+            "predict": code_digest(predictor_model=model) if model and model.is_file() else None,
+        }
         if fresh and path.exists():
             path.unlink()
 
-    def code(self, mode: str) -> str:
+    def code(self, mode: str) -> str | None:
         """The digest of the code a run of `mode` runs (predict: the predictor and its model
-        besides)."""
-        predicts = mode == "predict"
-        if predicts not in self._codes:
-            model = Path(self.config.predictor_model) if predicts else None
-            self._codes[predicts] = code_digest(predictor_model=model)
-        return self._codes[predicts]
+        besides; None without the model, so that no journaled predict run is taken up)."""
+        return self._codes["predict" if mode == "predict" else "scenario"]
 
     def done(self) -> dict[tuple[int, str], ScenarioResult]:
         """The runs already journaled by this code with these settings (without series)."""
@@ -435,6 +433,7 @@ def _markdown(summary: dict) -> str:
 
 
 def _predict_lines(summary: dict) -> list[str]:
+    """The predict mode against the FIS alone, when the runs hold both."""
     modes = summary["modes"]
     if "predict" not in modes:
         return []
@@ -448,6 +447,7 @@ def _predict_lines(summary: dict) -> list[str]:
 
 
 def _outcome(m: dict, versus: dict | None) -> str:
+    """A mode's stop time (against constant S, when known), cycles and true margins."""
     reduction = (
         ""
         if versus is None
