@@ -22,6 +22,7 @@ import one_core  # noqa: F401  (first: numpy on one thread, the repository impor
 
 import argparse
 import json
+import math
 import sys
 from collections import Counter
 from pathlib import Path
@@ -69,9 +70,31 @@ def main() -> int:
         if others:
             print(f"  note: {others} of them are not this code's; `python -m tools.scenarios "
                   f"--out {folder} --reproduce N` shows if it gives the same runs")  # fmt: skip
+    if args.mode != "fis":
+        fis = dict(baselines)["fis"]
+        for line in _paired(args.mode, [(compared[s][1], fis[s][1]) for s in seeds]):
+            print(line)
     print(json.dumps(summary, indent=2, default=str))
     broken = any(m["separation_violations"] or m["contacts"] for m in summary["modes"].values())
     return 1 if broken else 0
+
+
+PAIRED = ("min_true_distance_moving_m", "min_true_margin_m", "stop_time_s", "near_stop_time_s",
+          "cycles")  # fmt: skip
+
+
+def _paired(mode: str, pairs: list[tuple[ScenarioResult, ScenarioResult]]) -> list[str]:
+    """Seed by seed against the FIS alone: in how many runs each metric came out larger or
+    smaller, and the mean difference."""
+    lines = [f"{mode} against fis, seed by seed ({len(pairs)} pairs):"]
+    for metric in PAIRED:
+        differences = [getattr(run, metric) - getattr(fis, metric) for run, fis in pairs]
+        finite = [d for d in differences if math.isfinite(d)]
+        larger, smaller = sum(d > 1e-12 for d in finite), sum(d < -1e-12 for d in finite)
+        mean = sum(finite) / len(finite) if finite else math.nan
+        lines.append(f"  {metric:<28} larger in {larger}, smaller in {smaller}, "
+                     f"mean difference {mean:+.4f}")  # fmt: skip
+    return lines
 
 
 def _runs(folder: Path, mode: str, config: ScenarioConfig) -> dict[int, tuple[str, ScenarioResult]]:
