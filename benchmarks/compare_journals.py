@@ -10,7 +10,7 @@ code are taken; their code digests are printed beside the code checked out's (wh
 differ, `--reproduce N` on a journal shows whether this code gives the same runs).
 
     python benchmarks/compare_journals.py --mode predict \\
-        --runs docs/reports/closed_loop/predict_1000 \\
+        --runs docs/reports/closed_loop/predict_travel \\
         --baseline docs/reports/closed_loop/both_1000_travel
 """
 
