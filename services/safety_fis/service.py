@@ -114,8 +114,10 @@ class SafetyFis:
                                           "region_prediction",
                                           by_capture_s=newest_for)  # fmt: skip
         self._model = sia5d()
+        # In lockstep the simulator awaits every frame set's override: it waits, not drops.
         self._override_pub = runtime.publisher(keys.override(settings.cell), "override",
-                                               express=True)  # fmt: skip
+                                               express=True,
+                                               block=settings.clock == "lockstep")  # fmt: skip
         self._last: Decision | None = None
         # Reaction times: how old a measurement the FIS decided on was when the bridge's
         # states stopped showing it in force (a fail-safe stop, stamped when made, is not

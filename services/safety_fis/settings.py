@@ -23,7 +23,8 @@ class SafetyFisSettings(ServiceSettings):
         "realtime",
         description="realtime: decide on every closest-point message and at least every "
         "--heartbeat-s; lockstep: decide on every closest-point message, stamped with its "
-        "capture time (the simulator's clock).",
+        "capture time (the simulator's clock), each override waiting on congestion rather "
+        "than dropped (the simulator awaits it).",
     )
     fis_mode: Literal["fis", "constant"] = Field(
         "fis",

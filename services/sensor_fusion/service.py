@@ -107,7 +107,8 @@ class SensorFusion:
         runtime.subscribe(keys.all_thermal(cell), ThermalFrame, "thermal", self._on_thermal)
         runtime.subscribe(keys.robot_state(cell), RobotState, "robot_state", self._states.append)
         self._humans_pub = runtime.publisher(keys.humans(cell), "humans")
-        self._closest_pub = runtime.publisher(keys.closest(cell), "closest", express=True)
+        self._closest_pub = runtime.publisher(keys.closest(cell), "closest", express=True,
+                                              block=settings.clock == "lockstep")  # fmt: skip
         self._query_camera_info()
         runtime.add_status(self._status_details)
         runtime.set_notes(self._notes)

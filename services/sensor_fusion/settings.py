@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 
@@ -12,6 +13,12 @@ from services.sensor_fusion.tracking import MotionModel
 
 
 class SensorFusionSettings(ServiceSettings):
+    clock: Literal["realtime", "lockstep"] = Field(
+        "realtime",
+        description="realtime: the closest pair is dropped under congestion, the next one "
+        "replaces it; lockstep: it waits instead, as the simulator awaits the override of "
+        "every frame set (one dropped would hold the loop until its lockstep timeout).",
+    )
     background_dir: Path = Field(
         Path("out/background"),
         description="Folder of the background models ({cell}/{camera}.npz): loaded at start, "

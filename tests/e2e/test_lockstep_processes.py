@@ -78,7 +78,7 @@ def test_the_whole_loop_in_lockstep_as_processes(secure_cell):
     services = {
         "robot_bridge": ("--clock", "lockstep"),
         "safety_fis": ("--clock", "lockstep"),
-        "sensor_fusion": ("--background-dir", str(cell.tmp / "background")),
+        "sensor_fusion": ("--clock", "lockstep", "--background-dir", str(cell.tmp / "background")),
     }
     for service, extra in services.items():
         cell.start_service(service, *extra)

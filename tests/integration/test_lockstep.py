@@ -15,6 +15,10 @@ from common.runtime import ServiceRuntime
 from common.session import open_session
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
+from services.safety_fis.service import SafetyFis
+from services.safety_fis.settings import SafetyFisSettings
+from services.sensor_fusion.service import SensorFusion
+from services.sensor_fusion.settings import SensorFusionSettings
 from services.workcell_sim.service import WorkcellSim
 from services.workcell_sim.settings import WorkcellSimSettings
 from tests.conftest import wait_for
@@ -139,4 +143,25 @@ def test_in_lockstep_no_frame_is_dropped_on_congestion_and_in_realtime_none_wait
             frames = [*sim._depth_pubs.values(), *sim._thermal_pubs.values()]
             assert len(frames) == 3 and all(p.blocks == blocks for p in frames)
             assert not sim._truth_pub.blocks
+    session.close()
+
+
+def test_in_lockstep_no_closest_pair_or_override_is_dropped_and_in_realtime_none_waits(
+    tmp_path,
+):
+    """The simulator awaits each frame set's override, and the FIS makes it from the frame
+    set's closest pair: either dropped on congestion would hold the loop until its timeout."""
+    session = open_session(None)
+    for clock, blocks in (("lockstep", True), ("realtime", False)):
+        fusion_settings = SensorFusionSettings(cell=CELL, instance=f"sf-{clock}", mode="peer",
+                                               clock=clock, background_dir=tmp_path,
+                                               detector=False)  # fmt: skip
+        with ServiceRuntime("sensor_fusion", fusion_settings, session=session) as runtime:
+            fusion = SensorFusion(runtime, fusion_settings)
+            assert fusion._closest_pub.blocks == blocks
+            assert not fusion._humans_pub.blocks  # the predictor's input, not awaited
+        fis_settings = SafetyFisSettings(cell=CELL, instance=f"fis-{clock}", mode="peer",
+                                         clock=clock)  # fmt: skip
+        with ServiceRuntime("safety_fis", fis_settings, session=session) as runtime:
+            assert SafetyFis(runtime, fis_settings)._override_pub.blocks == blocks
     session.close()
