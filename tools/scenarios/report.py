@@ -433,7 +433,7 @@ def _markdown(summary: dict) -> str:
 
 
 def _predict_lines(summary: dict) -> list[str]:
-    """The predict mode against the FIS alone, when the runs hold both."""
+    """The predict mode's line of the report, beside the FIS alone when the runs hold it."""
     modes = summary["modes"]
     if "predict" not in modes:
         return []
