@@ -1,8 +1,10 @@
 """python -m services.safety_fis: the speed override from the ISO/TS 15066 separation distance.
 
-Consumes hrc/{cell}/perception/closest and hrc/{cell}/robot/state; produces
-hrc/{cell}/safety/override: k in [0, 1] with S, nu*S, d, alpha and every term of S, the mode
-and the reason. A missing, stale or invalid input makes k = 0 with the reason published.
+Consumes hrc/{cell}/perception/closest, hrc/{cell}/robot/state and, when a predictor runs,
+hrc/{cell}/prediction/region (k is then also at most k(d) of the gap between the predicted
+region and the robot's path over T_R + T_S); produces hrc/{cell}/safety/override: k in
+[0, 1] with S, nu*S, d, alpha and every term of S, the mode and the reason. A missing,
+stale or invalid input makes k = 0 with the reason published.
 The router lets only the safety identity publish overrides: start it with that user.
 """
 
