@@ -24,7 +24,7 @@ from common import keys
 from common.runtime import query_status
 from common.session import open_session
 from common.settings import ServiceSettings
-from launcher.observer import CellObserver
+from launcher.observer import CellObserver, PredictionHit
 from launcher.supervisor import (
     ALL_SERVICES,
     Credentials,
@@ -345,12 +345,29 @@ def _truth_figures(observer: CellObserver) -> dict:
 def _predictor_summary(observer: CellObserver, statuses) -> dict:
     notes = [n for s in statuses if s.service == "predictor" for n in s.notes]
     hits = observer.prediction_hits
+    halfway = _right_halfway(hits)
     return {
         "predictions": stream.count if (stream := observer.streams.get("prediction/region")) else 0,
         "frames_during_reaches": len(hits),
-        "right_during_reaches": round(float(np.mean(hits)), 3) if hits else None,
+        "right_during_reaches": round(float(np.mean([h.right for h in hits])), 3) if hits else None,
+        "reaches_halfway": len(halfway),
+        "reaches_right_halfway": sum(halfway),
         "notes": notes,
     }
+
+
+def _right_halfway(hits: list[PredictionHit]) -> list[bool]:
+    """Per reach, whether the prediction was right at its first frame half-way through (by
+    time), as `predictor evaluate` scores from 50 % of the motion: a reach's first frames
+    cannot tell yet, so the per-frame figure reads lower than the evaluation's."""
+    first: dict[int, PredictionHit] = {}
+    for hit in hits:
+        if hit.reach_start_ns is None or hit.progress is None or hit.progress < 0.5:
+            continue
+        known = first.get(hit.reach_start_ns)
+        if known is None or hit.progress < known.progress:
+            first[hit.reach_start_ns] = hit
+    return [hit.right for hit in first.values()]
 
 
 def _per_second(series: list[tuple[float, float, int, str]]) -> list[list[float]]:
@@ -418,7 +435,8 @@ def render_markdown(summary: dict) -> str:
         lines.append(
             f"Region predictions: {predictor['predictions']}; during true reaches "
             f"{predictor['frames_during_reaches']} frames, "
-            f"right {predictor['right_during_reaches']}"
+            f"right {predictor['right_during_reaches']}; half-way through a reach, right in "
+            f"{predictor['reaches_right_halfway']} of {predictor['reaches_halfway']} reaches"
         )
         lines += [f"  predictor: {note}" for note in predictor["notes"]]
     lines.append(f"Exit codes: {summary['exit_codes']}")

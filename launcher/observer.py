@@ -55,6 +55,22 @@ class StreamStats:
         }
 
 
+@dataclass(frozen=True)
+class PredictionHit:
+    """A region prediction for a frame set captured during a true reach."""
+
+    reach_start_ns: int | None
+    progress: float | None  # through the reach by time, 0 at its start and 1 at its end
+    right: bool
+
+
+def reach_progress(stamp_ns: int, start_ns: int | None, end_ns: int | None) -> float | None:
+    """How far through a reach (by time) a capture is; None when the reach's span is unknown."""
+    if start_ns is None or end_ns is None or end_ns <= start_ns:
+        return None
+    return (stamp_ns - start_ns) / (end_ns - start_ns)
+
+
 class CellObserver:
     """Subscribes to every stream of a cell and keeps what the demo summary needs."""
 
@@ -71,8 +87,9 @@ class CellObserver:
         self.latest_thermal: dict[str, ThermalFrame] = {}
         self._start = time.monotonic()
         self._last_override_source: int | None = None
-        self._true_region: dict[int, int] = {}
-        self.prediction_hits: list[bool] = []  # during true reaches: predicted region right
+        # Per capture stamp: the region reached into (-1: none), the reach's start and end.
+        self._true_reach: dict[int, tuple[int, int | None, int | None]] = {}
+        self.prediction_hits: list[PredictionHit] = []
         self._true_distance: dict[int, float] = {}
         self.distance_errors_m: list[float] = []
         # Last: a callback may run as soon as its subscriber is declared.
@@ -126,7 +143,7 @@ class CellObserver:
             # frames): a fail-safe stop is stamped when it is made, its "latency" is none.
             source = state.override_source_stamp_ns
             if (source is not None and source != self._last_override_source
-                    and source in self._true_region):  # fmt: skip
+                    and source in self._true_reach):  # fmt: skip
                 self.override_latency.append((t, (state.stamp_ns - source) / 1e6))
             self._last_override_source = source
 
@@ -135,9 +152,10 @@ class CellObserver:
         if truth is None:
             return
         self._record("sim/truth", truth.source_stamp_ns)
-        self._true_region[truth.stamp_ns] = truth.reaching_region
-        if len(self._true_region) > 600:
-            self._true_region.pop(next(iter(self._true_region)))
+        reach = (truth.reaching_region, truth.reach_start_ns, truth.reach_end_ns)
+        self._true_reach[truth.stamp_ns] = reach
+        if len(self._true_reach) > 600:
+            self._true_reach.pop(next(iter(self._true_reach)))
         if truth.min_distance_m is not None:
             self._true_distance[truth.stamp_ns] = truth.min_distance_m
             if len(self._true_distance) > 600:  # keep the last 20 s
@@ -169,10 +187,13 @@ class CellObserver:
         if prediction is None:
             return
         self._record("prediction/region", prediction.source_stamp_ns)
-        region = self._true_region.get(prediction.source_stamp_ns, -1)
+        stamp = prediction.source_stamp_ns
+        region, start_ns, end_ns = self._true_reach.get(stamp, (-1, None, None))
         if region >= 0:
+            hit = PredictionHit(start_ns, reach_progress(stamp, start_ns, end_ns),
+                                prediction.region == region)  # fmt: skip
             with self._lock:
-                self.prediction_hits.append(prediction.region == region)
+                self.prediction_hits.append(hit)
 
     def _on_override(self, sample: zenoh.Sample) -> None:
         override = self._decode(SpeedOverride, sample, "safety/override")

@@ -3,12 +3,13 @@
 from types import SimpleNamespace
 
 from launcher.demo import WARM_UP_S, build_summary, render_markdown
+from launcher.observer import PredictionHit, reach_progress
 
 
-def _observer(k_series, latency):
+def _observer(k_series, latency, prediction_hits=()):
     return SimpleNamespace(
         streams={}, k_series=k_series, override_latency=latency, distance_errors_m=[],
-        truth_series=[], true_distances_moving_m=[], prediction_hits=[],
+        truth_series=[], true_distances_moving_m=[], prediction_hits=list(prediction_hits),
     )  # fmt: skip
 
 
@@ -48,3 +49,20 @@ def test_a_demo_shorter_than_its_warm_up_says_so():
     assert steady["time_stopped_fraction"] is None
     assert steady["capture_to_override_applied_ms"] is None
     assert "stopped n/a, latency none measured" in render_markdown(summary)
+
+
+def test_a_reach_is_scored_at_its_first_frame_half_way_through():
+    start, end = 1_000_000_000, 1_600_000_000  # a 0.6 s reach, frames every 0.1 s
+    assert reach_progress(1_300_000_000, start, end) == 0.5
+    assert reach_progress(1_300_000_000, start, None) is None
+    # Wrong for the first half (the history cannot tell yet), right from half-way on (the
+    # frames out of order); a second reach wrong only half-way; a third whose end is unknown.
+    first = [PredictionHit(start, t / 6, t >= 3) for t in (5, 4, 3, 2, 1, 0)]
+    second = [PredictionHit(2 * start, t / 6, t != 3) for t in range(6)]
+    unknown = [PredictionHit(3 * start, None, True)]
+    summary = _summary(_observer([(0.0, 0.0, 0, "stopped")], [], first + second + unknown))
+    predictor = summary["predictor"]
+    assert predictor["frames_during_reaches"] == 13
+    assert predictor["right_during_reaches"] == round(9 / 13, 3)
+    assert (predictor["reaches_right_halfway"], predictor["reaches_halfway"]) == (1, 2)
+    assert "half-way through a reach, right in 1 of 2 reaches" in render_markdown(summary)
