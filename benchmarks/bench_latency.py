@@ -24,12 +24,17 @@ of each service's unit of work from its status (since it started), and what the
 safety FIS and the robot bridge counted: their decisions by mode, and the control periods
 the bridge held the robot because the measurement in force was older than its T_R.
 
+The services start with the environment as users start them (the thread variables
+`one_core.py` sets for this process are taken out), so each limits numpy's native pools
+itself (`compute_threads`, 1 by default); `HRC_COMPUTE_THREADS=2` shows what numpy's
+default of a thread per core costs.
+
     python benchmarks/bench_latency.py --duration 30
 """
 
 from __future__ import annotations
 
-import one_core  # noqa: F401  (first: numpy on one thread, the repository importable)
+import one_core  # first: the repository importable
 
 # isort: split
 
@@ -175,6 +180,9 @@ def main() -> int:
     args = parser.parse_args()
     cell = "cell1"
     services = implemented_services()
+    for variable in one_core.SET_HERE:
+        # The services start as users start them: each sets its own pools (compute_threads).
+        os.environ.pop(variable)
     processes = ("router", *services)
     with tempfile.TemporaryDirectory() as scratch:
         supervisor, endpoint, credentials = start_cell(Path(scratch), cell, args.seed, True)

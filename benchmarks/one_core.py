@@ -11,15 +11,19 @@ import os
 import sys
 from pathlib import Path
 
-for _var in (
+THREAD_VARIABLES = (
     "OMP_NUM_THREADS",
     "OPENBLAS_NUM_THREADS",
     "MKL_NUM_THREADS",
     "BLIS_NUM_THREADS",
     "NUMEXPR_NUM_THREADS",
     "VECLIB_MAXIMUM_THREADS",
-):
-    os.environ.setdefault(_var, "1")
+)
+# Those set here, not by the caller: a benchmark that starts services takes them back out,
+# so the services run as users start them.
+SET_HERE = tuple(v for v in THREAD_VARIABLES if v not in os.environ)
+for _var in SET_HERE:
+    os.environ[_var] = "1"
 
 import time  # noqa: E402
 

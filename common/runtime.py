@@ -25,6 +25,7 @@ from typing import Generic, Protocol, Self, TypeVar
 
 import numpy as np
 import zenoh
+from threadpoolctl import threadpool_limits
 
 from common import keys
 from common.codec import CodecError, decode, encode
@@ -471,7 +472,10 @@ def run_service(service: str, settings: S, build: Callable[[ServiceRuntime, S], 
     """The lifecycle of a service process: logs, runtime, node, run until SIGTERM/SIGINT."""
     configure_logging(settings.log_level)
     try:
-        with ServiceRuntime(service, settings, handle_signals=True) as runtime:
+        with (
+            threadpool_limits(limits=settings.compute_threads),
+            ServiceRuntime(service, settings, handle_signals=True) as runtime,
+        ):
             node = build(runtime, settings)
             runtime.announce()
             node.run()

@@ -103,6 +103,13 @@ class ServiceSettings(BaseSettings):
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = Field(
         "INFO", description="Log level."
     )
+    compute_threads: int = Field(
+        1,
+        ge=1,
+        description="Threads of the native pools numpy computes in (BLAS, OpenMP). With 1 the "
+        "cell's processes share a small machine's cores without idle pool threads spinning "
+        "against the frame loops.",
+    )
 
     @classmethod
     def settings_customise_sources(

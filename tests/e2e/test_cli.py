@@ -232,3 +232,37 @@ def test_scenarios_stopped_with_ctrl_c_keep_their_journal_and_print_no_traceback
 def test_sensor_fusion_refuses_missing_detector_weights(tmp_path):
     result = _run("services.sensor_fusion", "--detector-weights", str(tmp_path / "none.pt"))
     assert result.returncode == 2 and "no weights file at" in result.stderr
+
+
+_THREADS_PROBE = """
+import sys
+from threadpoolctl import threadpool_info
+from common.runtime import run_service
+from common.settings import ServiceSettings
+
+def blas_threads():
+    return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+
+class Probe:
+    def run(self):
+        print("inside", blas_threads(), flush=True)
+
+print("outside", blas_threads(), flush=True)
+settings = ServiceSettings(mode="peer", listen=[sys.argv[1]])
+sys.exit(run_service("probe", settings, lambda runtime, settings: Probe()))
+"""
+
+
+@pytest.mark.parametrize(("variables", "expected"), [({}, 1), ({"HRC_COMPUTE_THREADS": "2"}, 2)])
+def test_a_service_computes_on_the_threads_it_is_configured_for(variables, expected):
+    # Unlike the benchmarks, a service started as users start it has numpy's default pools:
+    # a BLAS thread per core, which spin against the frame loops of a small machine.
+    env = {k: v for k, v in os.environ.items() if not k.endswith("NUM_THREADS")} | variables
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = subprocess.run([sys.executable, "-c", _THREADS_PROBE, endpoint], cwd=REPO,
+                            capture_output=True, text=True, timeout=60, env=env)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
+    if json.loads(lines["outside"]) == [expected]:
+        pytest.skip(f"numpy starts with {expected} BLAS thread(s) here: the limit is not seen")
+    assert json.loads(lines["inside"]) == [expected]
