@@ -4,7 +4,8 @@ Ctrl-C in a terminal interrupts the whole foreground process group. The workers 
 so the caller alone gets a KeyboardInterrupt (no traceback per worker), and leaving the
 generator, as that exception does, terminates the workers rather than letting them run the
 rest of the work. A worker that dies (killed, out of memory) raises BrokenProcessPool in the
-caller, as an exception in a worker raises that exception.
+caller, as an exception in a worker raises that exception. Each worker computes on one numpy
+thread.
 """
 
 from __future__ import annotations
@@ -15,12 +16,17 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import TypeVar
 
+from threadpoolctl import threadpool_limits
+
 Item = TypeVar("Item")
 Result = TypeVar("Result")
 
 
-def _ignore_interrupt() -> None:
+def _start_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The workers already use the cores: numpy's default of a BLAS thread per core in each
+    # would have the spare threads spin against the other workers.
+    threadpool_limits(limits=1)
 
 
 def ordered_map(
@@ -32,7 +38,7 @@ def ordered_map(
         yield from map(function, items)
         return
     before = set(multiprocessing.active_children())
-    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_interrupt)
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_start_worker)
     # Submitted rather than mapped: Executor.map cancels the futures left when its iterator
     # closes, and on Python 3.11 the pool's own thread then raises (a thread traceback) as
     # it fails those futures for the workers terminated here.

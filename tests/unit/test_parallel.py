@@ -42,3 +42,17 @@ def _killed_at_two(value: int) -> int:
 def test_a_worker_that_dies_fails_the_map_rather_than_hang_it():
     with pytest.raises(BrokenProcessPool):
         list(ordered_map(_killed_at_two, [0, 1, 2, 3], 2))
+
+
+def _blas_threads(_: int) -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+
+
+def test_each_worker_computes_on_one_numpy_thread():
+    import numpy  # noqa: F401  (loaded before the workers start, as the callers have it)
+
+    if _blas_threads(0) == [1]:
+        pytest.skip("numpy computes on one thread here already: the limit is not seen")
+    assert list(ordered_map(_blas_threads, [0, 1, 2], 2)) == [[1]] * 3
