@@ -12,6 +12,8 @@ HRC_VOXEL_M, HRC_K0, ... variables as the service's):
     evaluate       accuracy against the progress of the reach, time per stage, trees:
                    on UE ADL motion capture (--ue-adl) or procedural simulated reaches
     default-model  the model for the default simulated cell (make demo runs it if missing)
+    score          a model's accuracy on procedural simulated episodes it did not learn from,
+                   also scored as the demo's summary scores the live predictions
 """
 
 from __future__ import annotations
@@ -36,9 +38,10 @@ from services.predictor.service import SERVICE, Predictor  # noqa: E402
 from services.predictor.settings import DEFAULT_MODEL, PredictorSettings  # noqa: E402
 
 PROG = "python -m services.predictor"
-COMMANDS = ("record", "train", "evaluate", "default-model")
+COMMANDS = ("record", "train", "evaluate", "default-model", "score")
 DEFAULT_EPISODES = 12
 EPISODE_S = 40.0
+SCORE_FIRST_SEED = 2000  # beyond the seeds default-model and evaluate learn from
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -150,7 +153,35 @@ def parser() -> argparse.ArgumentParser:
     )
     _training_options(default)
     default.set_defaults(test_fraction=0.0)  # the shipped model learns from every episode
+
+    score = commands.add_parser(
+        "score", help="a model's accuracy on simulated episodes it did not learn from"
+    )
+    score.add_argument("--model", type=Path, default=DEFAULT_MODEL,
+                       help="the model to score (default: the service's)")  # fmt: skip
+    score.add_argument("--episodes", type=_episodes, default=20,
+                       help=f"procedural episodes of {EPISODE_S:.0f} s to score on")  # fmt: skip
+    score.add_argument(
+        "--first-seed",
+        type=int,
+        default=SCORE_FIRST_SEED,
+        help="seed of the first episode (default-model learns from seeds 0 to its --episodes "
+        "- 1, evaluate --sim-episodes from 1000 on)",
+    )
+    score.add_argument("--jobs", type=int, default=2, help="processes for rendering")
+    score.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("out/predictor/cache"),
+        help="frame tables of simulated recordings, reused between runs",
+    )
+    score.add_argument("--log-level", default="WARNING", type=str.upper,
+                       choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
     return top
+
+
+def _episodes(text: str) -> int:
+    return _count(text, "episodes")
 
 
 def _numbers(text: str) -> tuple[float, ...]:
@@ -248,6 +279,7 @@ def offline(argv: list[str]) -> int:
             "train": cmd_train,
             "evaluate": cmd_evaluate,
             "default-model": cmd_default_model,
+            "score": cmd_score,
         }[args.command](args)
     except (FileNotFoundError, ValueError) as error:
         print(f"{PROG} {args.command}: error: {error}", file=sys.stderr)
@@ -444,6 +476,29 @@ def cmd_default_model(args: argparse.Namespace) -> int:
     model.save(args.out)
     print(json.dumps(report, indent=2))
     print(f"model written to {args.out}")
+    return 0
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from services.predictor.evaluation import trial_results
+    from services.predictor.model import RegionModel
+    from tools.progress import print_progress
+    from tools.reach_data import report as reports
+
+    if not args.model.is_file():
+        raise FileNotFoundError(f"no model at {args.model} ({PROG} default-model makes one)")
+    model = RegionModel.load(args.model)
+    seeds = range(args.first_seed, args.first_seed + args.episodes)
+    tables = reports.frame_tables(
+        reports.procedural_sources(seeds, EPISODE_S), model.features, model.labelling,
+        args.cache, args.jobs, lambda d, t: print_progress(d, t, "simulated episodes"),
+    )  # fmt: skip
+    results = trial_results(model, tables)
+    scores = reports.scores(results)
+    print(json.dumps({"model": str(args.model), "seeds": [seeds.start, seeds.stop - 1],
+                      **scores}, indent=2))  # fmt: skip
+    for line in reports.score_lines(scores, results):
+        print(line)
     return 0
 
 

@@ -8,7 +8,8 @@ of trials whose prediction is right at the first frame the ratio reaches r, i.e.
 first r of the motion. A trial's truth is the region the worker marked (-1 for a motion to no
 region); where nobody knows a motion's end (a recording from the bus), it lasts until the
 labels end it, else `max_reach_s` or the next mark. The hand is the simulator's hand keypoint
-where the table has it, else the perceived hand point.
+where the table has it, else the perceived hand point. `box_reaches_from_half_time` scores
+as the demo's summary scores the live predictions, by time rather than distance.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.predictor.dataset import FrameTable, table_features
+from services.predictor.labelling import NO_REGION
 from services.predictor.model import RegionModel, weigh_no_region
 
 RATIOS = tuple(round(0.1 * i, 1) for i in range(11))
@@ -33,6 +35,8 @@ class TrialResult:
     probabilities: NDArray[np.float64]  # (frames, classes) the model's; NaN before F(t) exists
     classes: NDArray[np.int64]
     meta: dict
+    stamps_s: NDArray[np.float64] | None = None  # per frame of the motion
+    span_s: tuple[float, float] | None = None  # the motion's start and end
 
     @property
     def predicted(self) -> NDArray[np.int64]:
@@ -50,6 +54,16 @@ class TrialResult:
 
     def correct_at(self, ratio: float) -> bool:
         return self.prediction_at(ratio) == self.truth
+
+    def prediction_from_half_time(self) -> int | None:
+        """The prediction of the first frame that has one, half-way through the motion's time
+        or later, as the demo's summary scores it; None without one."""
+        if self.stamps_s is None or self.span_s is None:
+            return None
+        start, end = self.span_s
+        known = self.predicted != -2
+        later = np.flatnonzero(known & (self.stamps_s >= start + 0.5 * (end - start) - 1e-9))
+        return int(self.predicted[later[0]]) if len(later) else None
 
     def reweighted(self, no_region_weight: float) -> TrialResult:
         weighted = weigh_no_region(self.probabilities, self.classes, no_region_weight)
@@ -103,6 +117,8 @@ def trial_results(model: RegionModel, tables: list[FrameTable]) -> list[TrialRes
                     probabilities[frames],
                     model.forest.classes,
                     table.meta,
+                    table.stamps_s[frames],
+                    (mark.start_s, end_s),
                 )
             )
     return results
@@ -124,6 +140,18 @@ def accuracy_by_ratio(results: list[TrialResult], ratios=RATIOS) -> dict[str, fl
     if not results:
         return {}
     return {f"{r:.1f}": float(np.mean([x.correct_at(r) for x in results])) for r in ratios}
+
+
+def box_reaches_from_half_time(results: list[TrialResult]) -> dict[str, float | int | None]:
+    """Reaches into a box scored at their first prediction half-way through by time or later,
+    as the demo's summary scores the live predictions. Half-way by time is earlier in the
+    motion than half-way by distance (the hand starts slowly), and the motions to no region,
+    which the distance ratios score too, are the easier ones, so this reads lower."""
+    scored = [(r.truth, r.prediction_from_half_time()) for r in results if r.truth != NO_REGION]
+    scored = [(truth, label) for truth, label in scored if label is not None]
+    right = sum(truth == label for truth, label in scored)
+    return {"reaches": len(scored), "right": right,
+            "accuracy": right / len(scored) if scored else None}  # fmt: skip
 
 
 def accuracy_by_label(results: list[TrialResult], ratio: float) -> dict[str, float]:

@@ -98,6 +98,10 @@ def test_predictor_commands_fail_clearly(tmp_path):
     assert result.returncode == 2 and "cannot read a reach recording" in result.stderr
     result = _run("services.predictor", "train", str(tmp_path / "bad.npz"), "--log-level", "LOUD")
     assert result.returncode == 2 and "invalid choice" in result.stderr
+    result = _run("services.predictor", "score", "--model", str(tmp_path / "none.npz"))
+    assert result.returncode == 2 and "default-model makes one" in result.stderr
+    result = _run("services.predictor", "score", "--model", str(tmp_path / "bad.npz"))
+    assert result.returncode == 2 and "cannot read a region model" in result.stderr
     out = str(tmp_path / "r.npz")
     result = _run("services.predictor", "record", "--out", out, "--duration", "-1")
     assert result.returncode == 2 and "seconds above 0" in result.stderr

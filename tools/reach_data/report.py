@@ -27,10 +27,11 @@ from services.predictor.evaluation import (
     TrialResult,
     accuracy_by_label,
     accuracy_by_ratio,
+    box_reaches_from_half_time,
     trial_results,
 )
 from services.predictor.features import FeatureConfig
-from services.predictor.labelling import LabelConfig
+from services.predictor.labelling import NO_REGION, LabelConfig
 from services.predictor.model import RegionModel
 from services.predictor.predictor import RegionPredictor
 from services.predictor.recording import Recording
@@ -276,7 +277,30 @@ def scores(results: list[TrialResult]) -> dict:
         "accuracy_at_50pct": curve.get("0.5"),
         "accuracy_by_ratio": curve,
         "accuracy_at_50pct_by_label": accuracy_by_label(results, 0.5),
+        "box_reaches_from_half_time": box_reaches_from_half_time(results),
     }
+
+
+def score_lines(scores: dict, results: list[TrialResult]) -> list[str]:
+    """`scores` in words: the motions into a box and to no region apart, then as the demo's
+    summary scores them."""
+    boxes = [r for r in results if r.truth != NO_REGION]
+    idle = [r for r in results if r.truth == NO_REGION]
+
+    def at(part: list[TrialResult], ratio: str) -> str:
+        value = accuracy_by_ratio(part).get(ratio)
+        return "-" if value is None else f"{100 * value:.1f} %"
+
+    halfway = scores["box_reaches_from_half_time"]
+    share = "-" if halfway["accuracy"] is None else f"{100 * halfway['accuracy']:.1f} %"
+    return [
+        f"{len(results)} motions: {len(boxes)} reaches into a box, {len(idle)} to no region",
+        f"right from 40 % / 50 % of the motion (by distance): {at(results, '0.4')} / "
+        f"{at(results, '0.5')} (into a box {at(boxes, '0.5')}, to no region {at(idle, '0.5')} "
+        "at 50 %)",
+        f"reaches into a box right at their first prediction half-way through by time (the "
+        f"demo summary's scoring): {halfway['right']} of {halfway['reaches']}, {share}",
+    ]
 
 
 # --- the report -----------------------------------------------------------------------------
@@ -357,6 +381,11 @@ def markdown(report: dict) -> str:
     lines += ["", "Correct at 50 % by true label: "
               + ", ".join(f"{k}: {pct(v)}" for k, v in report["test"]
                           ["accuracy_at_50pct_by_label"].items()), ""]  # fmt: skip
+    halfway = report["test"].get("box_reaches_from_half_time")
+    if halfway:
+        lines += [f"Reaches into a box right at their first prediction half-way through by time "
+                  f"(the demo summary's scoring): {halfway['right']} of {halfway['reaches']}, "
+                  f"{pct(halfway['accuracy'])} %.", ""]  # fmt: skip
     lines += ["| stage | ms per frame |", "|---|---|"]
     lines += [f"| {k} | {v:.3f} |" for k, v in report["stage_ms"].items()]
     if "trees" in report:
