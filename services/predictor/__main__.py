@@ -39,7 +39,9 @@ from services.predictor.settings import DEFAULT_MODEL, PredictorSettings  # noqa
 
 PROG = "python -m services.predictor"
 COMMANDS = ("record", "train", "evaluate", "default-model", "score")
-DEFAULT_EPISODES = 12
+# From 40 episodes the model names 72 % of reaches into a box half-way through by time, from
+# 12 (the default before) 52 % (`score`, seeds 2000-2019): 6 minutes to make on 2 cores, not 1.3.
+DEFAULT_EPISODES = 40
 EPISODE_S = 40.0
 SCORE_FIRST_SEED = 2000  # beyond the seeds default-model and evaluate learn from
 
@@ -445,8 +447,12 @@ def cmd_default_model(args: argparse.Namespace) -> int:
         from services.predictor.model import ModelError, RegionModel
 
         try:
-            RegionModel.load(args.out, expected=service_features())
+            kept = RegionModel.load(args.out, expected=service_features())
             print(f"{args.out} exists and suits the predictor's settings")
+            made_from = kept.info.get("episodes")
+            if kept.info.get("command") == "default-model" and made_from != args.episodes:
+                print(f"(made from {made_from} episodes, where {args.episodes} are asked for: "
+                      f"{PROG} default-model --out {args.out} makes it again)")  # fmt: skip
             return 0
         except ModelError as error:
             print(f"{args.out} is not usable ({error}): making it again")

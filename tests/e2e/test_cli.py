@@ -82,6 +82,12 @@ def test_default_model_if_missing_keeps_a_usable_model_and_remakes_another(tmp_p
     usable = model.save(tmp_path / "usable.npz")
     result = _run("services.predictor", "default-model", "--if-missing", "--out", str(usable))
     assert result.returncode == 0 and "suits the predictor's settings" in result.stdout
+    assert "episodes" not in result.stdout  # not one default-model made
+    older = replace(model, info={"command": "default-model", "episodes": 3})
+    result = _run("services.predictor", "default-model", "--if-missing", "--out",
+                  str(older.save(tmp_path / "older.npz")))  # fmt: skip
+    assert result.returncode == 0
+    assert "made from 3 episodes, where 40 are asked for" in result.stdout
     stale = replace(model, features=FeatureConfig(kappa0=2)).save(tmp_path / "stale.npz")
     # Zero episodes: the remaking fails at once, after saying why it was needed.
     result = _run("services.predictor", "default-model", "--if-missing", "--out", str(stale),
