@@ -449,8 +449,10 @@ def cmd_default_model(args: argparse.Namespace) -> int:
         try:
             kept = RegionModel.load(args.out, expected=service_features())
             print(f"{args.out} exists and suits the predictor's settings")
-            made_from = kept.info.get("episodes")
-            if kept.info.get("command") == "default-model" and made_from != args.episodes:
+            made_from = (
+                kept.info.get("episodes") if kept.info.get("command") == "default-model" else None
+            )
+            if made_from not in (None, args.episodes):
                 print(f"(made from {made_from} episodes, where {args.episodes} are asked for: "
                       f"{PROG} default-model --out {args.out} makes it again)")  # fmt: skip
             return 0
