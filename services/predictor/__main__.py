@@ -170,15 +170,7 @@ def parser() -> argparse.ArgumentParser:
         help="seed of the first episode (default-model learns from seeds 0 to its --episodes "
         "- 1, evaluate --sim-episodes from 1000 on)",
     )
-    score.add_argument("--jobs", type=int, default=2, help="processes for rendering")
-    score.add_argument(
-        "--cache",
-        type=Path,
-        default=Path("out/predictor/cache"),
-        help="frame tables of simulated recordings, reused between runs",
-    )
-    score.add_argument("--log-level", default="WARNING", type=str.upper,
-                       choices=("DEBUG", "INFO", "WARNING", "ERROR"))  # fmt: skip
+    _rendering_options(score, jobs="processes for rendering")
     return top
 
 
@@ -261,7 +253,12 @@ def _training_options(p: argparse.ArgumentParser) -> None:
         help="seconds the hand must stay in the region to end a reach",
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--jobs", type=int, default=2, help="processes for rendering, cores for trees")
+    _rendering_options(p, jobs="processes for rendering, cores for trees")
+
+
+def _rendering_options(p: argparse.ArgumentParser, *, jobs: str) -> None:
+    """What every command that renders simulated episodes takes."""
+    p.add_argument("--jobs", type=int, default=2, help=jobs)
     p.add_argument(
         "--cache",
         type=Path,
