@@ -273,6 +273,6 @@ def test_a_service_computes_on_the_threads_it_is_configured_for(variables, expec
                             capture_output=True, text=True, timeout=60, env=env)  # fmt: skip
     assert result.returncode == 0, result.stderr
     lines = dict(line.split(" ", 1) for line in result.stdout.splitlines())
-    if json.loads(lines["outside"]) == [expected]:
+    if set(json.loads(lines["outside"])) == {expected}:
         pytest.skip(f"numpy starts with {expected} BLAS thread(s) here: the limit is not seen")
-    assert json.loads(lines["inside"]) == [expected]
+    assert set(json.loads(lines["inside"])) == {expected}

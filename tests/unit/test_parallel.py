@@ -53,6 +53,7 @@ def _blas_threads(_: int) -> list[int]:
 def test_each_worker_computes_on_one_numpy_thread():
     import numpy  # noqa: F401  (loaded before the workers start, as the callers have it)
 
-    if _blas_threads(0) == [1]:
+    if max(_blas_threads(0)) == 1:
         pytest.skip("numpy computes on one thread here already: the limit is not seen")
-    assert list(ordered_map(_blas_threads, [0, 1, 2], 2)) == [[1]] * 3
+    # One pool per BLAS library loaded (numpy's, scipy's, torch's after other tests).
+    assert [set(pools) for pools in ordered_map(_blas_threads, [0, 1, 2], 2)] == [{1}] * 3
