@@ -265,8 +265,8 @@ sys.exit(run_service("probe", settings, lambda runtime, settings: Probe()))
 
 @pytest.mark.parametrize(("variables", "expected"), [({}, 1), ({"HRC_COMPUTE_THREADS": "2"}, 2)])
 def test_a_service_computes_on_the_threads_it_is_configured_for(variables, expected):
-    # Unlike the benchmarks, a service started as users start it has numpy's default pools:
-    # a BLAS thread per core, which spin against the frame loops of a small machine.
+    # Started as users start it (no thread variables), the process has numpy's default pools,
+    # a BLAS thread per core, until run_service limits them to the service's setting.
     env = {k: v for k, v in os.environ.items() if not k.endswith("NUM_THREADS")} | variables
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     result = subprocess.run([sys.executable, "-c", _THREADS_PROBE, endpoint], cwd=REPO,
