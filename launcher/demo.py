@@ -358,8 +358,9 @@ def _predictor_summary(observer: CellObserver, statuses) -> dict:
 
 def _right_halfway(hits: list[PredictionHit]) -> list[bool]:
     """Per reach, whether the prediction was right at its first frame half-way through (by
-    time), as `predictor evaluate` scores from 50 % of the motion: a reach's first frames
-    cannot tell yet, so the per-frame figure reads lower than the evaluation's."""
+    time): a reach's first frames cannot tell yet, so the per-frame figure reads low. The
+    offline counterpart is `box_reaches_from_half_time` (`predictor score`); `evaluate`'s
+    50 % by distance is later in the reach."""
     first: dict[int, PredictionHit] = {}
     for hit in hits:
         if hit.reach_start_ns is None or hit.progress is None or hit.progress < 0.5:
