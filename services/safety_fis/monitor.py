@@ -279,29 +279,51 @@ class SafetyMonitor:
         stale = self._stale("closest point", age, timeout)
         if stale is not None:
             return _stop(stale, age)
-        if robot is None:
-            return _stop("no robot state yet", age)
-        stale = self._stale("robot state", now_s - robot.stamp_s,
-                            self.config.robot_state_timeout_s)  # fmt: skip
-        if stale is not None:
-            return _stop(stale, age)
+        # A measurement the robot stops on for want of a robot state still shows whom
+        # perception sees: the lost-person hold goes on counting, and a sighting is near.
+        unusable = self._robot_unusable(robot, now_s)
         lost = self._lost_person(closest)
         if lost is not None:
-            self._note_sighting_in_hold(closest, robot, age)
-            return _stop(lost, age)
+            self._note_sighting_in_hold(closest, None if unusable else robot, age)
+            return _stop(unusable or lost, age)
+        if unusable is not None:
+            self._note_stopped_sighting(closest)
+            return _stop(unusable, age)
         try:
             if closest.present:
                 decision = self._separation_decision(closest, robot, age)
-                self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+                self._note_sighting(closest.capture_s, decision.distance_m, decision.k < 1.0)
                 self._note_terms(closest.capture_s, decision.terms)
             else:
                 decision = Decision(1.0, self.config.mode, "no person in view", None, None, age)
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
-            # The robot stops on this measurement: whoever it shows is a near sighting.
-            if closest.present and math.isfinite(closest.distance_m):
-                self._near = (closest.capture_s, float(closest.distance_m))
+            self._note_stopped_sighting(closest)
             return _stop(f"invalid input: {error}", age)
+
+    def _robot_unusable(self, robot: RobotStatus | None, now_s: float) -> str | None:
+        """Why the robot state cannot be decided with, or None."""
+        if robot is None:
+            return "no robot state yet"
+        return self._stale("robot state", now_s - robot.stamp_s,
+                           self.config.robot_state_timeout_s)  # fmt: skip
+
+    def _note_sighting(self, capture_s: float, distance_m: float, near: bool) -> None:
+        """Keep the near sighting the lost-person hold starts from. Of one capture (sensor
+        fusion replicas, decided in turn), the nearest near sighting stands: a replica that
+        shows nobody within nu*S does not clear another's that did, whichever came first."""
+        same_capture = self._near is not None and self._near[0] == capture_s
+        if near:
+            if not (same_capture and self._near[1] <= distance_m):
+                self._near = (capture_s, distance_m)
+        elif not same_capture:
+            self._near = None
+
+    def _note_stopped_sighting(self, closest: ClosestMeasurement) -> None:
+        """The robot stops on this measurement (invalid input, no usable robot state): whoever
+        it shows is a near sighting."""
+        if closest.present and math.isfinite(closest.distance_m):
+            self._note_sighting(closest.capture_s, float(closest.distance_m), near=True)
 
     def _stale(self, what: str, age: float, timeout: float) -> str | None:
         """Why an input of this age cannot be used, or None."""
@@ -381,14 +403,15 @@ class SafetyMonitor:
                 f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
 
     def _note_sighting_in_hold(
-        self, closest: ClosestMeasurement, robot: RobotStatus, age: float
+        self, closest: ClosestMeasurement, robot: RobotStatus | None, age: float
     ) -> None:
         """Whoever is seen within nu*S during a hold is the near sighting the hold ends on
-        (an invalid one counts as near, as outside a hold)."""
+        (an invalid one, or one without a usable robot state, counts as near, as outside a
+        hold)."""
         if not closest.present or not math.isfinite(closest.distance_m):
             return
         try:
-            near = self._separation_decision(closest, robot, age).k < 1.0
+            near = robot is None or self._separation_decision(closest, robot, age).k < 1.0
         except ValueError:
             near = True
         if near:
@@ -414,6 +437,9 @@ class SafetyMonitor:
         volume = prediction.region_volume()
         if volume is None:
             raise ValueError(f"predicted region {prediction.region} has no volume in this cell")
+        if not np.all(np.asarray(volume[1], float) > np.asarray(volume[0], float)):
+            # A point or a flat box is no region a hand reaches into: a corrupt volume.
+            raise ValueError(f"predicted region {prediction.region}'s volume has no extent")
         spheres = np.asarray(robot.spheres_ahead, dtype=float)
         if spheres.ndim != 2 or spheres.shape[0] == 0 or spheres.shape[1] != 4:
             raise ValueError(f"robot path spheres of shape {spheres.shape}, not (N, 4)")

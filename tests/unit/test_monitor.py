@@ -179,6 +179,36 @@ def test_a_person_stopped_on_as_invalid_input_is_held_for_when_they_vanish():
     assert gone.reason.startswith("person lost from view 0.30 m")
 
 
+def test_a_person_seen_while_the_robot_state_is_stale_is_held_for_when_they_vanish():
+    """The bridge's state stalls while the person walks up (stopped on the stale state);
+    it comes back in the frame where perception loses them, 0.3 m from the robot."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    stalled = _robot(9.95, 0.3)
+    for i, distance in enumerate((1.2, 0.9, 0.6, 0.3)):
+        capture = 10.0 + i / 30
+        decision = monitor.decide(_closest(distance=distance, capture_s=capture), stalled,
+                                  capture + 0.01)  # fmt: skip
+        assert decision.k == 0.0 and decision.reason.startswith("robot state")
+    ks = _lost_frames(monitor, 10.0 + 4 / 30, 32)
+    assert ks[:30] == [0.0] * 30 and ks[-1] == 1.0
+    # Without any robot state yet, likewise.
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.3), None, 10.0).reason == "no robot state yet"
+    assert _lost_frames(monitor, 10.0, 1) == [0.0]
+
+
+def test_a_hold_runs_on_while_the_robot_state_is_stale_and_ends_on_a_sighting_then():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.4, capture_s=9.98), ROBOT, 10.0).k < 1.0
+    # Lost, then seen far away (3 m) only while the robot state is stale, to the hold's end.
+    for i in range(31):
+        t = 10.0 + i / 30
+        seen = ClosestMeasurement(t, present=False) if i < 2 else _closest(3.0, capture_s=t)
+        assert monitor.decide(seen, _robot(t - 0.1, 0.3), t + 0.01).k == 0.0
+    # No usable robot state, no telling how near they were: hidden at once, held for again.
+    assert _lost_frames(monitor, 10.0 + 31 / 30, 3) == [0.0] * 3
+
+
 def test_a_person_seen_near_during_the_hold_is_held_for_when_lost_again():
     """0.4 m, hidden, seen at 0.4 m all through the hold, hidden again when it runs out (the
     arm in the way, say): seen 0.4 m away 1/30 s before, they are held for again."""
@@ -248,6 +278,21 @@ def test_replicas_that_disagree_whether_anyone_is_there_stop_the_robot():
     for order in ((_closest(distance=0.6), nobody), (nobody, _closest(distance=0.6))):
         decision, _ = SafetyMonitor().decide_least(list(order), ROBOT, 10.0)
         assert decision.k < 1.0
+
+
+def test_a_replica_that_sees_nobody_near_does_not_clear_anothers_near_sighting():
+    """Two replicas of one capture: one sees the person coming fast at 0.85 m (k = 0), the
+    other the same person standing at 0.92 m (k = 1). Hidden from both next, they are held
+    for, whichever replica was decided first."""
+    coming = _closest(distance=0.85, v_h=(-1.6, 0.0, 0.0), robot_k=0.0)  # the robot stopped
+    standing = _closest(distance=0.92, robot_k=0.0)
+    assert SafetyMonitor().decide(standing, ROBOT, 10.0).k == 1.0
+    for order in ((coming, standing), (standing, coming)):
+        monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+        assert monitor.decide_least(list(order), ROBOT, 10.0)[0].k == 0.0
+        gone = ClosestMeasurement(10.013, present=False)
+        decision, _ = monitor.decide_least([gone, gone], _robot(10.02, 0.3), 10.023)
+        assert decision.k == 0.0 and decision.reason.startswith("person lost from view 0.85 m")
 
 
 @pytest.mark.parametrize("reading_c", [0.0, -40.0, 95.0, math.nan, None])
@@ -458,6 +503,10 @@ def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_b
     # A region of no known volume (a model of another cell sent without its boxes).
     unknown = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7))
     assert unknown.k == 0.0 and "region 7 has no volume" in unknown.reason
+    # A volume with no extent (a corrupt message) is no region a hand reaches into.
+    point = (np.array([2.0, 2.0, 0.0]), np.array([2.0, 2.0, 0.0]))
+    corrupt = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 1, point))
+    assert corrupt.k == 0.0 and "region 1's volume has no extent" in corrupt.reason
 
 
 def test_a_predicted_reach_counts_when_perception_has_just_lost_the_person():
