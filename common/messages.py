@@ -22,7 +22,9 @@ MAX_CAMERA_DISTANCE_M = 20.0
 Vector3 = Annotated[np.ndarray, ArraySpec("f8", (3,), "m")]
 Pose = Annotated[np.ndarray, ArraySpec("f8", (4, 4), "m")]
 JointVector = Annotated[np.ndarray, ArraySpec("f8", (None,), "rad")]
-Stamp = Annotated[int, Field(ge=0)]
+# Nanoseconds (or a sequence number): int64, as every clock and array header holds them.
+MAX_STAMP = 2**63 - 1
+Stamp = Annotated[int, Field(ge=0, le=MAX_STAMP)]
 Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]+$", max_length=64)]
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]

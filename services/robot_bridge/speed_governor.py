@@ -205,6 +205,16 @@ class OverrideGate:
         self._last[source] = _Accepted(int(seq), int(stamp_ns))
         return True, reason
 
+    def forget(self, source: str) -> None:
+        """Drop a source's ordering: only once its last accepted stamp is older than the
+        stale age, or a replay of that override would be taken as new."""
+        self._last.pop(source, None)
+
+
+# int64 nanoseconds, as `common.messages.Stamp` bounds them: beyond, arithmetic on the
+# stamp (a float age for a log line) overflows.
+_MAX_STAMP_NS = 2**63 - 1
+
 
 def _is_int(value: object) -> bool:
     return isinstance(value, Integral) and not isinstance(value, bool)
@@ -217,6 +227,8 @@ def _malformed(seq: int, stamp_ns: int, k: float, now_ns: int) -> str:
         return f"malformed: seq {seq!r} is not a non-negative integer"
     if not _is_int(stamp_ns) or not _is_int(now_ns):
         return "malformed: stamps must be integer nanoseconds"
+    if not -_MAX_STAMP_NS <= stamp_ns <= _MAX_STAMP_NS:
+        return f"malformed: stamp {stamp_ns} is beyond int64 nanoseconds"
     if not isinstance(k, Real) or isinstance(k, bool) or not math.isfinite(k):
         return f"malformed: k {k!r} is not a finite number"
     if not 0.0 <= k <= 1.0:

@@ -56,6 +56,18 @@ def _rewrite(payload: bytes, edit) -> bytes:
     return MAGIC + struct.pack("<I", len(raw)) + raw + payload[8 + length :]
 
 
+@pytest.mark.parametrize("field", ["seq", "stamp_ns", "source_stamp_ns"])
+@pytest.mark.parametrize("message", SAMPLES, ids=lambda s: type(s).__name__)
+def test_a_stamp_beyond_int64_is_refused(message, field):
+    """JSON carries integers of any size: one past int64 nanoseconds (year 2262) would
+    overflow where a service turns it into seconds, so it never gets that far."""
+    payload = _rewrite(encode(message), lambda header: header["v"].__setitem__(field, 2**63))
+    with pytest.raises(CodecError):
+        decode(type(message), payload)
+    fits = _rewrite(encode(message), lambda header: header["v"].__setitem__(field, 2**63 - 1))
+    assert getattr(decode(type(message), fits), field) == 2**63 - 1
+
+
 def _depth_payload() -> bytes:
     return encode(SAMPLES[0])
 

@@ -180,6 +180,8 @@ NOW = 10_000 * MS
         (1.0, NOW, 0.5, "seq"),
         (True, NOW, 0.5, "seq"),
         (1, float(NOW), 0.5, "integer nanoseconds"),
+        (1, 10**400, 0.5, "beyond int64"),
+        (1, -(2**63), 0.5, "beyond int64"),
     ],
 )
 def test_malformed_overrides_are_rejected(seq, stamp, k, reason):
