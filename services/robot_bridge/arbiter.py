@@ -16,7 +16,8 @@ side:
 - an override that is rejected but well formed limits its source's k to its k for one
   watchdog timeout from receipt too, until the source's next accepted override: a replica
   whose every override is stale (a lagging clock) or out of order still stops the robot,
-  and never moves it (a later rejected one asking for more does not lift the limit);
+  and never moves it (a later rejected one asking for more does not lift the limit, nor
+  does an accepted one stamped before it: a future-dated k = 0 is the source's newest word);
 - an override holds only while the measurement it was decided on is younger than the time
   its S allowed for (its T_R plus one control period): a safety FIS that keeps re-deciding
   on an old measurement, or an override that is slow to arrive, stops its source at k = 0.
@@ -32,6 +33,10 @@ from dataclasses import dataclass
 
 from services.robot_bridge.speed_governor import OverrideGate, Watchdog
 
+# More safety sources than this heard at once is a fault (a flood of source names, a FIS
+# restarting in a loop): every period scans them all, so the robot stops instead.
+MAX_SOURCES = 16
+
 
 @dataclass(frozen=True)
 class Rejection:
@@ -40,6 +45,7 @@ class Rejection:
 
     k: float
     received_s: float
+    stamp_ns: int  # when the override was made, by its source's clock
     source_stamp_ns: int
     reason: str
     override: object = None  # the caller's message, to explain a stop with
@@ -57,7 +63,6 @@ class InForce:
 class _Source:
     watchdog: Watchdog
     k: float = 0.0
-    fed_at: float = -math.inf  # when its last accepted override was made
     received_at: float = -math.inf  # and received
     source_stamp_ns: int | None = None
     measurement_expires_at: float = -math.inf  # monotonic: after it, k counts as 0
@@ -79,6 +84,8 @@ class OverrideArbiter:
         self._timeout_s = watchdog_timeout_s
         self._gate = OverrideGate(max_age_ns=max_age_ns)
         self._sources: dict[str, _Source] = {}
+        self._newest_fed_at = -math.inf  # of any source, forgotten ones included
+        self._crowded_at = -math.inf  # when a source beyond MAX_SOURCES was turned away
 
     def offer(
         self, source: str, seq: int, stamp_ns: int, k: float, source_stamp_ns: int,
@@ -91,24 +98,31 @@ class OverrideArbiter:
         measurement may still move the robot, the T_R its S assumed plus one control period.
         `override`: the message itself, kept with a rejection that limits k (see `in_force`).
         """
+        entry = self._sources.get(source)
+        if entry is None:
+            self._forget_silent(now_s)
+            if len(self._sources) >= MAX_SOURCES:
+                self._crowded_at = now_s
+                return Verdict(False, f"a source beyond {MAX_SOURCES} heard at once")
         accepted, reason = self._gate.accept(seq, stamp_ns, k, now_stamp_ns, source)
         if not accepted and reason.startswith("malformed"):
             return Verdict(False, reason)
-        entry = self._sources.get(source)
         if entry is None:
             entry = self._sources[source] = _Source(Watchdog(self._timeout_s))
         if not accepted:
             # This one, newer and no higher, outlasts those asking for as much or more.
             live = tuple(r for r in entry.rejections
                          if self._within_timeout(r.received_s, now_s) and r.k < k)  # fmt: skip
-            entry.rejections = (*live, Rejection(k, now_s, source_stamp_ns, reason, override))
+            rejection = Rejection(k, now_s, stamp_ns, source_stamp_ns, reason, override)
+            entry.rejections = (*live, rejection)
             return Verdict(False, reason, held=True)
         made_at = now_s - max(0, now_stamp_ns - stamp_ns) / 1e9
         entry.watchdog.feed(made_at)
-        entry.fed_at = max(entry.fed_at, made_at)
+        self._newest_fed_at = max(self._newest_fed_at, made_at)
         entry.received_at = now_s
         entry.k = k
-        entry.rejections = ()
+        # Only the rejections it is newer than are answered by it.
+        entry.rejections = tuple(r for r in entry.rejections if r.stamp_ns > stamp_ns)
         entry.source_stamp_ns = source_stamp_ns
         valid_ns = measurement_valid_s * 1e9 if math.isfinite(measurement_valid_s) else 0.0
         # A capture stamped after the override, or after now, is not trusted to be newer.
@@ -119,11 +133,35 @@ class OverrideArbiter:
     def _within_timeout(self, since_s: float, now_s: float) -> bool:
         return now_s - since_s <= self._timeout_s
 
+    def _forget_silent(self, now_s: float) -> None:
+        """Drop the sources unheard for two watchdog timeouts: they neither let the robot
+        move nor limit it any more, and each new source name (every restart of a FIS) would
+        otherwise be scanned every period. After two timeouts any override the gate last
+        accepted from one (stamped at most its future tolerance ahead) is stale, so its
+        ordering goes with it."""
+
+        def silent(s: _Source) -> bool:
+            heard = max((s.received_at, *(r.received_s for r in s.rejections)))
+            return now_s - heard > 2 * self._timeout_s and s.watchdog.expired(now_s)
+
+        kept = {name: s for name, s in self._sources.items() if not silent(s)}
+        for name in self._sources.keys() - kept.keys():
+            self._gate.forget(name)
+        # A new dict, not deletions: the status thread may be reading the old one.
+        self._sources = kept
+
+    def crowded(self, now_s: float) -> bool:
+        """Whether a source beyond MAX_SOURCES was turned away within a watchdog timeout:
+        the robot stops meanwhile."""
+        return self._within_timeout(self._crowded_at, now_s)
+
     def _snapshot(self) -> tuple[tuple[str, _Source], ...]:
         # The status thread reads while the control thread may add a source.
         return tuple(self._sources.items())
 
     def _any_fresh(self, now_s: float) -> bool:
+        if self.crowded(now_s):
+            return False
         return any(not s.watchdog.expired(now_s) for _, s in self._snapshot())
 
     def _limits(self, now_s: float) -> dict[str, tuple[float, float, Rejection | None]]:
@@ -160,7 +198,7 @@ class OverrideArbiter:
 
     def age_s(self, now_s: float) -> float | None:
         """Age of the newest accepted override (from when it was made), None before any."""
-        newest = max((s.fed_at for _, s in self._snapshot()), default=-math.inf)
+        newest = self._newest_fed_at
         return None if newest == -math.inf else max(0.0, now_s - newest)
 
     def in_force(self, now_s: float) -> InForce | None:

@@ -23,7 +23,7 @@ from common.geometry import make_transform, rotation_from_rpy
 from common.messages import RobotState, SimClock, SpeedOverride
 from common.robot_model import RobotModel, sia5d
 from common.runtime import ServiceRuntime, ThrottledLog
-from services.robot_bridge.arbiter import OverrideArbiter
+from services.robot_bridge.arbiter import MAX_SOURCES, OverrideArbiter
 from services.robot_bridge.controller import ControllerAdapter, SimulatedController
 from services.robot_bridge.settings import RobotBridgeSettings
 from services.robot_bridge.speed_governor import SpeedGovernor
@@ -236,6 +236,8 @@ class RobotBridge:
         if not self._heard:
             return "no override received yet (is the safety FIS running?)"
         now_s = self._now_s  # once: the control thread moves it on
+        if self._arbiter.crowded(now_s):
+            return f"more than {MAX_SOURCES} safety sources heard at once (a fault)"
         in_force, rejected_as = self._override_in_force(now_s)
         if in_force is None:
             return f"watchdog: no valid override for {self._settings.watchdog_timeout_s} s"

@@ -1,6 +1,6 @@
 import pytest
 
-from services.robot_bridge.arbiter import InForce, OverrideArbiter
+from services.robot_bridge.arbiter import MAX_SOURCES, InForce, OverrideArbiter
 
 MS = 1_000_000
 
@@ -215,3 +215,46 @@ def test_a_rejection_asking_for_more_neither_lifts_the_limit_nor_goes_unheard():
         in_force[t_ms] = arbiter.k_override(now_s)
     assert all(k == 0.0 for t, k in in_force.items() if t <= 96)
     assert all(k == 0.5 for t, k in in_force.items() if t >= 104)
+
+
+def test_a_held_future_dated_stop_is_not_lifted_by_an_older_override():
+    """A source's k = 0 dated 6 ms ahead (rejected, held), then its k = 1 made before it
+    (reordered): the stop is its newest word and holds for a watchdog timeout."""
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis", 1, t0, 1.0, t0, t0, 1.0)
+    assert _offer(arbiter, "fis", 2, t0 + 14 * MS, 0.0, t0, t0 + 8 * MS, 1.008).held
+    assert _offer(arbiter, "fis", 3, t0 + 12 * MS, 1.0, t0, t0 + 16 * MS, 1.016).accepted
+    assert arbiter.k_override(1.017) == 0.0
+    # One made after the held stop answers it at once.
+    t1 = t0 + 20 * MS
+    assert _offer(arbiter, "fis", 4, t1, 0.7, t1, t1, 1.02).accepted
+    assert arbiter.k_override(1.021) == 0.7
+
+
+def test_a_source_unheard_for_two_timeouts_is_forgotten_and_its_replay_is_stale():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    _offer(arbiter, "fis-old", 7, t0, 1.0, t0, t0, 1.0)
+    # A restart: a new source name, 0.25 s later. The old one is gone from every period's scan.
+    t1 = t0 + 250 * MS
+    assert _offer(arbiter, "fis-new", 1, t1, 0.6, t1, t1, 1.25).accepted
+    assert [name for name, _ in arbiter._snapshot()] == ["fis-new"]
+    # A replay of its last override now is stale, forgotten ordering or not.
+    assert not _offer(arbiter, "fis-old", 7, t0, 1.0, t0, t1, 1.25).accepted
+    assert arbiter.k_override(1.251) == 0.6
+    assert arbiter.age_s(1.26) == pytest.approx(0.01)
+
+
+def test_more_sources_than_the_bridge_takes_stop_the_robot():
+    arbiter = _arbiter()
+    t0 = 1_000 * MS
+    for i in range(MAX_SOURCES):
+        assert _offer(arbiter, f"fis-{i}", 1, t0, 1.0, t0, t0, 1.0).accepted
+    verdict = _offer(arbiter, "one-too-many", 1, t0, 1.0, t0, t0, 1.0)
+    assert not verdict.accepted and "beyond 16" in verdict.reason
+    assert arbiter.crowded(1.05)
+    assert arbiter.k_override(1.05) == 0.0 and arbiter.k_watchdog(1.05) == 0.0
+    t1 = t0 + 110 * MS
+    _offer(arbiter, "fis-0", 2, t1, 1.0, t1, t1, 1.11)
+    assert not arbiter.crowded(1.11) and arbiter.k_override(1.11) == 1.0
