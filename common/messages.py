@@ -18,6 +18,8 @@ from common.codec import ArraySpec
 
 # A workcell camera further than this from the cell origin is a pose in the wrong unit.
 MAX_CAMERA_DISTANCE_M = 20.0
+# No link of an industrial arm is bounded by a larger sphere (the SIA5D's largest: 0.14 m).
+MAX_LINK_SPHERE_RADIUS_M = 1.0
 
 Vector3 = Annotated[np.ndarray, ArraySpec("f8", (3,), "m")]
 Pose = Annotated[np.ndarray, ArraySpec("f8", (4, 4), "m")]
@@ -76,8 +78,8 @@ class CameraInfo(Message):
     model: str
     width: Annotated[int, Field(gt=0, le=8192)]
     height: Annotated[int, Field(gt=0, le=8192)]
-    fx: Annotated[float, Field(gt=0)]
-    fy: Annotated[float, Field(gt=0)]
+    fx: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    fy: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     cx: Finite
     cy: Finite
     pose_cell_from_camera: Pose
@@ -152,6 +154,10 @@ class RobotState(Message):
             raise ValueError("sphere_link out of range of link_names")
         if (self.link_spheres[:, 3] < 0).any():
             raise ValueError("negative sphere radius")
+        # The self-filter removes every point within a sphere: a huge one would remove the
+        # whole cell, and everybody in it.
+        if (self.link_spheres[:, 3] > MAX_LINK_SPHERE_RADIUS_M).any():
+            raise ValueError(f"a link sphere over {MAX_LINK_SPHERE_RADIUS_M} m in radius")
         return self
 
 

@@ -112,6 +112,10 @@ def temperatures_at(
 ) -> NDArray[np.float32]:
     """Temperature at each point; NaN outside the thermal view or, given the registered depth,
     where something nearer hides the point from the thermal camera."""
+    if temperature_c.shape != (thermal_camera.height, thermal_camera.width):
+        # Indexed as the intrinsics say, another image would give another spot's reading.
+        raise ValueError(f"a thermal image of shape {temperature_c.shape} under intrinsics "
+                         f"of {thermal_camera.width}x{thermal_camera.height}")  # fmt: skip
     col, row, z, inside = project(points_cell, thermal_camera)
     out = np.full(len(col), np.nan, dtype=np.float32)
     seen = inside.copy()

@@ -64,6 +64,9 @@ STALE_CAMERA_S = 0.5
 # Frames this much older than the last frame set mean a clock step, not a late frame.
 CLOCK_STEP_S = 1.0
 INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
+# A robot state's spheres further than this from the model's, mounted where its tool frame
+# says, are not the robot the model describes: they are used as sent, not moved on.
+SPHERE_MATCH_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -86,7 +89,9 @@ class SensorFusion:
             tracking_jerk_sigma=settings.tracking_jerk_sigma,
             tracking_accel_sigma=settings.tracking_accel_sigma,
         )  # fmt: skip
-        self._infos: dict[str, CameraInfo] = {}
+        self._infos: dict[str, CameraInfo] = {}  # taken in by the work loop
+        self._announced: dict[str, CameraInfo] = {}  # the newest of each camera, as heard
+        self._info_changed: list[str] = []  # cameras in use whose calibration changed
         self._frames: dict[str, DepthFrame] = {}
         self._thermal: ThermalFrame | None = None
         self._states: deque[RobotState] = deque(maxlen=64)
@@ -116,7 +121,7 @@ class SensorFusion:
     # -- inputs (zenoh threads: store and signal only) -----------------------------------------
 
     def _on_info(self, info: CameraInfo) -> None:
-        self._infos[info.camera] = info
+        self._announced[info.camera] = info
 
     def _on_depth(self, frame: DepthFrame) -> None:
         self._frames[frame.camera] = frame
@@ -167,8 +172,35 @@ class SensorFusion:
     def _depth_cameras(self) -> list[str]:
         return sorted(c for c, info in list(self._infos.items()) if info.kind == "depth")
 
+    def _take_in_camera_info(self) -> None:
+        """Take in the info announced for cameras not in use yet. A camera in use whose
+        calibration (kind, intrinsics, pose) is announced changed is named: its points
+        would be placed by one calibration and its pixels read by another, so nothing is
+        published until a restart takes the new one in."""
+        changed = []
+        for camera, info in list(self._announced.items()):
+            known = self._infos.get(camera)
+            if known is None or not self._in_use(camera):
+                self._infos[camera] = info
+            elif not _same_calibration(known, info):
+                changed.append(camera)
+        self._info_changed = sorted(changed)
+
+    def _in_use(self, camera: str) -> bool:
+        pipeline = self._pipeline
+        return pipeline is not None and (
+            camera in pipeline.cameras or self._infos[camera].kind == "thermal"
+        )
+
     def _frame_set(self) -> dict[str, DepthFrame] | None:
         """The newest depth frames that belong together, once per frame set."""
+        self._take_in_camera_info()
+        if self._info_changed:
+            self._runtime.counters.add("frame_sets_camera_info_changed")
+            self._throttled.warning("info_changed", "camera info of %s changed while in use: "
+                                    "no closest pair published until sensor fusion restarts "
+                                    "and takes it in", ", ".join(self._info_changed))  # fmt: skip
+            return None
         unknown = self._cameras_without_info()
         if unknown:
             # A camera sending frames without its info (a lost info message) is a camera
@@ -206,6 +238,14 @@ class SensorFusion:
         if waiting:
             return None
         self._last_set_ns = newest
+        misshapen = self._misshapen(members)
+        if misshapen:
+            # Pixels that do not fit their camera's intrinsics are read in the wrong place,
+            # and against a background of one shape a frame of another is no view of it.
+            self._runtime.counters.add("frame_sets_wrong_shape")
+            self._throttled.warning("shape", "frames unlike their camera info (%s): no closest "
+                                    "pair published", misshapen)  # fmt: skip
+            return None
         if missing:
             # Part of the cell unseen is missing sensor data: nothing is published, and the
             # safety FIS, hearing no closest pair within its timeout, stops the robot.
@@ -214,6 +254,15 @@ class SensorFusion:
                                     "pair published", self._silence(missing, newest))  # fmt: skip
             return None
         return members
+
+    def _misshapen(self, frames: dict[str, DepthFrame]) -> str:
+        """The frames whose shape is not their camera info's, for the log; '' when none."""
+        return ", ".join(
+            f"{camera} {frame.depth_mm.shape[1]}x{frame.depth_mm.shape[0]}, info "
+            f"{self._infos[camera].width}x{self._infos[camera].height}"
+            for camera, frame in sorted(frames.items())
+            if frame.depth_mm.shape != _shape_of(self._infos[camera])
+        )  # fmt: skip
 
     def _cameras_without_info(self) -> set[str]:
         """Cameras sending frames without their info; one silent for `STALE_CAMERA_S` since
@@ -391,16 +440,27 @@ class SensorFusion:
             self._runtime.counters.add("frame_sets_camera_blind")
             self._throttled.warning("blind", "%s: nothing published", blind)
             return None
-        thermal = self._thermal
-        heat = None
-        if thermal is not None and abs(thermal.source_stamp_ns - oldest) <= 0.05e9:
-            heat = thermal.temperature_c
+        heat = self._heat_near(oldest)
         q, spheres = self._robot_at(state, oldest)
         result = self._pipeline.process(
             {c: f.depth_mm for c, f in frames.items()},
             spheres, np.asarray(state.sphere_link), oldest / 1e9, heat,
         )  # fmt: skip
         return result, RobotAtCapture(state, q, spheres), oldest, heat
+
+    def _heat_near(self, stamp_ns: int) -> np.ndarray | None:
+        """The thermal image of the frames' instant; None (temperatures unknown, which the
+        safety FIS takes for skin) without one, or with one unlike its camera info."""
+        thermal = self._thermal
+        if thermal is None or abs(thermal.source_stamp_ns - stamp_ns) > 0.05e9:
+            return None
+        info = self._infos.get(thermal.camera)
+        if info is None or thermal.temperature_c.shape != _shape_of(info):
+            self._runtime.counters.add("thermal_frames_wrong_shape")
+            self._throttled.warning("thermal_shape", "thermal frame of %s unlike its camera "
+                                    "info: temperatures unknown", thermal.camera)  # fmt: skip
+            return None
+        return thermal.temperature_c
 
     def _blind_cameras(self, frames: dict[str, DepthFrame]) -> str:
         """Why cameras of the set cannot vouch for an empty view, or ''."""
@@ -425,10 +485,18 @@ class SensorFusion:
         q_at = joints_moved_on(q, state.q_dot, (stamp_ns - state.stamp_ns) / 1e9)
         if q_at is None:
             return q, spheres
-        centres, radii, _ = self._model.mounted_as(state.q, state.tcp_pose).link_spheres(q_at)
-        if centres.shape[0] != spheres.shape[0]:  # another robot than the model: as it is
+        mounted = self._model.mounted_as(state.q, state.tcp_pose)
+        centres_now = mounted.link_spheres(q)[0]
+        if centres_now.shape != spheres[:, :3].shape or not np.allclose(
+            centres_now, spheres[:, :3], rtol=0.0, atol=SPHERE_MATCH_M
+        ):
+            # Another robot, another tool frame: its own spheres, as old as the state.
+            self._runtime.counters.add("robot_states_unlike_model")
+            self._throttled.warning("unlike_model", "the robot state's link spheres are not the "
+                                    "model's where its tool frame puts it: used as sent, not "
+                                    "moved on to the frames' instant")  # fmt: skip
             return q, spheres
-        return q_at, np.column_stack([centres, radii])
+        return q_at, np.column_stack([mounted.link_spheres(q_at)[0], spheres[:, 3]])
 
     def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
         perceived = self._perceive(frames)
@@ -447,7 +515,8 @@ class SensorFusion:
         thermal = self._infos.get(self._settings.thermal_camera)
         if self._person_check is None or heat is None or not result.clusters:
             return
-        if stamp_ns - self._last_check_ns < self._settings.detector_interval_s * 1e9:
+        since_ns = stamp_ns - self._last_check_ns
+        if 0 <= since_ns < self._settings.detector_interval_s * 1e9:  # < 0: a clock step back
             return
         self._last_check_ns = stamp_ns
         depth = frames.get(thermal.mounted_with)
@@ -526,10 +595,28 @@ class SensorFusion:
             else:
                 notes.append(f"capturing the background of {camera} ({len(frames)}/{needed} "
                              "frames): keep the cell empty")  # fmt: skip
-        if not self._infos:
+        if not self._announced:
             notes.append("no camera info received yet")
+        if self._info_changed:
+            notes.append(
+                f"camera info of {', '.join(self._info_changed)} changed while in use: "
+                "restart sensor fusion to take it in (no closest pair published)"
+            )
         never = [c for c in self._depth_cameras() if c not in self._frames]
         if never and self._frames:
             notes.append(f"no frame yet from {', '.join(never)}: no closest pair is published "
                          "(the robot is held stopped) until it sends")  # fmt: skip
         return tuple(notes)
+
+
+def _shape_of(info: CameraInfo) -> tuple[int, int]:
+    return info.height, info.width
+
+
+def _same_calibration(a: CameraInfo, b: CameraInfo) -> bool:
+    """Whether two announcements of a camera describe it alike (headers aside)."""
+    fields = ("kind", "model", "width", "height", "fx", "fy", "cx", "cy", "min_range_m",
+              "max_range_m", "rate_hz", "mounted_with")  # fmt: skip
+    return all(getattr(a, f) == getattr(b, f) for f in fields) and np.array_equal(
+        a.pose_cell_from_camera, b.pose_cell_from_camera
+    )

@@ -223,7 +223,8 @@ class VerdictBook:
         without a recent verdict on it as it is now, 'unverified' (a person)."""
         with self._lock:
             verdict = self._verdicts.get(cluster_id)
-        if verdict is None or now_s - verdict.time_s > self._max_age_s:
+        # A verdict from the future is from before a clock step back: no longer recent.
+        if verdict is None or not 0.0 <= now_s - verdict.time_s <= self._max_age_s:
             return "unverified", 0.0
         # Only a decoy's verdict needs the cluster unchanged: change makes no person a decoy.
         if verdict.label == "not_person" and self._changed(verdict, points):

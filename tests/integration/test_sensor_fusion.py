@@ -368,5 +368,61 @@ def test_the_closest_pair_is_to_the_robot_at_the_capture(isolated_session, tmp_p
         q_now, spheres_now = fusion._robot_at(state, 10**9)
         assert q_now is state.q or np.array_equal(q_now, q)
         np.testing.assert_array_equal(spheres_now, state.link_spheres)
+        # The state's own radii count (a payload, padding), not the model's.
+        larger = state.link_spheres + np.array([0.0, 0.0, 0.0, 0.1])
+        padded = state.model_copy(update={"link_spheres": larger})
+        np.testing.assert_allclose(fusion._robot_at(padded, 10**9 + 40_000_000)[1][:, 3],
+                                   radii + 0.1)  # fmt: skip
+        # A tool frame 0.2 m beyond the model's (another controller's TCP): the spheres the
+        # state sends, not the model's moved 0.2 m off along with it.
+        offset = np.eye(4)
+        offset[2, 3] = 0.2
+        tool = state.model_copy(update={"tcp_pose": state.tcp_pose @ offset})
+        _, spheres_tool = fusion._robot_at(tool, 10**9 + 40_000_000)
+        np.testing.assert_array_equal(spheres_tool, state.link_spheres)
+        assert runtime.counters.snapshot()["robot_states_unlike_model"] == 1
     finally:
         runtime.close()
+
+
+def test_a_camera_whose_info_changes_while_in_use_stops_the_closest_pairs(
+    isolated_session, tmp_path, caplog
+):
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        counters, cameras = bench.fusion.counters, bench.cameras
+        # The same info again changes nothing; a pose moved 5 cm is another calibration.
+        cameras.announce("kinect")
+        again = cameras.last_stamp_ns
+        wait_for(lambda: cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns > again,
+                 10, "pairs after the same info")  # fmt: skip
+        spec = cameras.specs["kinect"]
+        moved = camera_info(CELL, spec, 2, time.time_ns())
+        pose = np.array(moved.pose_cell_from_camera)
+        pose[0, 3] += 0.05
+        publisher = bench.fusion.publisher(keys.camera_info(CELL, "kinect"), "t_moved")
+        publisher.put(moved.model_copy(update={"pose_cell_from_camera": pose}))
+        wait_for(lambda: cameras.send(("kinect",)) or counters.snapshot().get(
+            "frame_sets_camera_info_changed", 0) >= 3, 10, "the change refused")  # fmt: skip
+        changed_from = cameras.last_stamp_ns
+        wait_for(lambda: cameras.send(("kinect",)) or counters.snapshot().get(
+            "frame_sets_camera_info_changed", 0) >= 6, 10, "still refused")  # fmt: skip
+        assert not [c for c in bench.closest if c.source_stamp_ns > changed_from]
+        assert any("changed while in use" in note for note in bench.fusion.status().notes)
+        assert "camera info of kinect changed while in use" in caplog.text
+
+
+def test_frames_unlike_their_camera_info_give_no_closest_pair(isolated_session, tmp_path):
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        counters, cameras = bench.fusion.counters, bench.cameras
+        half = cameras.last_stamp_ns
+        wait_for(lambda: cameras.send(("kinect",), depth=lambda d: d[::2, ::2].copy()) or
+                 counters.snapshot().get("frame_sets_wrong_shape", 0) >= 3, 10,
+                 "misshapen frames refused")  # fmt: skip
+        assert not [c for c in bench.closest if c.source_stamp_ns > half]
+        # The background is kept: frames of the right shape give pairs again at once.
+        resume = cameras.last_stamp_ns
+        wait_for(lambda: cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns > resume,
+                 10, "pairs again")  # fmt: skip
+        assert counters.snapshot().get("frame_sets_background_deferred", 0) == 0

@@ -1,5 +1,6 @@
 import contextlib
 import json
+import math
 import struct
 
 import numpy as np
@@ -238,6 +239,24 @@ def test_a_robot_state_without_link_spheres_is_refused():
     })  # fmt: skip
     with pytest.raises(CodecError, match="no link spheres"):
         decode(m.RobotState, encode(bodiless))
+
+
+def test_a_robot_state_with_a_sphere_larger_than_any_arm_link_is_refused():
+    # The self-filter removes every point within a link sphere: a 50 m one, everybody.
+    state = next(s for s in SAMPLES if isinstance(s, m.RobotState))
+    spheres = np.array(state.link_spheres)
+    spheres[0, 3] = 50.0
+    huge = m.RobotState.model_construct(**{**dict(state), "link_spheres": spheres})
+    with pytest.raises(CodecError, match="link sphere over 1"):
+        decode(m.RobotState, encode(huge))
+
+
+@pytest.mark.parametrize("field", ["fx", "fy"])
+def test_camera_info_with_an_infinite_focal_length_is_refused(field):
+    # Every pixel's ray would lie on the optical axis: the whole view in one line.
+    info = next(s for s in SAMPLES if isinstance(s, m.CameraInfo))
+    with pytest.raises(ValueError, match="finite"):
+        m.CameraInfo(**{**info.model_dump(), field: math.inf})
 
 
 def test_a_closest_pair_needs_its_robot_state_and_every_spheres_gap():

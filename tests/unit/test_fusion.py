@@ -68,6 +68,9 @@ def test_thermal_point_cloud_of_a_simulated_worker():
     temps = temperatures_at(np.array([face, table]), heat, thermal, registered)
     assert temps[0] > 33.0, temps
     assert 20.0 < temps[1] < 25.0, temps
+    # An image of another size than the intrinsics is refused, not read at another spot.
+    with pytest.raises(ValueError, match="thermal image of shape"):
+        temperatures_at(np.array([face]), np.repeat(np.repeat(heat, 2, 0), 2, 1), thermal)
     points = depth_points_cell(frames.depth_mm["kinect"], kinect)
     # Every valid reading, those beyond the range (the far wall) being 0 in the frame.
     assert points.shape[1] == 3 and len(points) == int((frames.depth_mm["kinect"] > 0).sum())

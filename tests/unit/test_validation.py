@@ -65,6 +65,10 @@ def test_a_cluster_is_a_person_until_shown_otherwise():
     assert book.label(9, 1.1)[0] == "unverified"
     book.forget({8})
     assert book.label(7, 1.5)[0] == "unverified"
+    # A clock stepped back by an hour: the decoy's verdict is from its future, not recent.
+    book.record(7, 0.2, time_s=1.0)
+    assert book.label(7, 1.5)[0] == "not_person"
+    assert book.label(7, 1.0 - 3600.0)[0] == "unverified"
 
 
 def test_one_missed_detection_never_hides_a_worker():
