@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ from services.predictor.predictor import Prediction
 from services.predictor.training import TrainConfig, train_model
 from services.robot_bridge.controller import SimulatedController
 from services.robot_bridge.trajectory import default_sia5d_task
-from services.safety_fis.separation import SeparationParameters
+from services.safety_fis.monitor import Decision
+from services.safety_fis.separation import SeparationParameters, protective_separation
 from tests.reach_fixtures import synthetic_recording
 from tools.scenarios import closed_loop
 from tools.scenarios.closed_loop import (
@@ -363,3 +365,15 @@ def test_other_modes_runs_are_taken_up_whichever_model_is_named(tmp_path):
     unnamed = Journal(journal.path, config)
     assert unnamed.code("predict") is None and set(unnamed.done()) == {(4, "fis")}
     assert set(unnamed.entries()) == {(4, "fis"), (4, "predict")}
+
+
+def test_a_predicted_reach_with_nobody_in_view_has_no_d_minus_s_to_check():
+    """Judged by an earlier sighting's S, it has S but no measured distance; the runner
+    took d - S of it and raised, which would have ended a whole batch."""
+    terms = protective_separation(1.0, 0.2, 1.0, SeparationParameters())
+    seen = Decision(0.4, "fis", "slowing", terms, 0.9, 0.01)
+    assert closed_loop.measured_margin(seen) == pytest.approx(0.9 - terms.s)
+    judged_by_before = replace(seen, distance_m=None, predicted_reach=True)
+    assert closed_loop.measured_margin(judged_by_before) == math.inf
+    nobody = Decision(1.0, "fis", "no person in view", None, None, 0.0)
+    assert closed_loop.measured_margin(nobody) == math.inf

@@ -281,6 +281,14 @@ class ClosedLoop:
                     self.true_moving.append(truth)
 
 
+def measured_margin(decision: Decision) -> float:
+    """d - S of a decision, inf for one without a measured distance: nobody in view, or a
+    predicted reach with nobody in view, judged by an earlier sighting's S."""
+    if decision.terms is None or decision.distance_m is None:
+        return math.inf
+    return decision.distance_m - decision.terms.s
+
+
 def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) -> ScenarioResult:
     config = config or ScenarioConfig()
     loop = ClosedLoop(seed, mode, config)
@@ -310,7 +318,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
             predicted_s += frame_dt if decision.predicted_reach else 0.0
             loop.predict(perception, spheres, t)
         loop.seq += 1
-        margin = decision.distance_m - decision.terms.s if decision.terms else math.inf
+        margin = measured_margin(decision)
         s_true = decision.terms.s if decision.terms else floor_s
         true_margin = truth - s_true if truth is not None else math.inf
         if truth is not None and decision.distance_m is not None:
