@@ -236,6 +236,8 @@ class SafetyMonitor:
         # (capture, S's terms) of the last decision on a person in view: the S a predicted
         # reach is judged by when perception has just lost the person it was predicted from.
         self._recent_terms: tuple[float, SeparationTerms] | None = None
+        self._newest_capture_s = -math.inf  # of the measurements decided on
+        self.clock_steps_back = 0
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -273,22 +275,25 @@ class SafetyMonitor:
         prediction: ReachPrediction | None = None,
     ) -> Decision:
         if closest is None:
-            return _stop("no closest-point measurement yet", None)
+            return fail_safe("no closest-point measurement yet", None)
         age = now_s - closest.capture_s
         timeout = min(self.config.closest_timeout_s, self.reaction_time_s())
         stale = self._stale("closest point", age, timeout)
         if stale is not None:
-            return _stop(stale, age)
+            return fail_safe(stale, age)
+        if closest.capture_s < self._newest_capture_s:
+            self._clock_stepped_back(closest.capture_s)
+        self._newest_capture_s = closest.capture_s
         # A measurement the robot stops on for want of a robot state still shows whom
         # perception sees: the lost-person hold goes on counting, and a sighting is near.
         unusable = self._robot_unusable(robot, now_s)
         lost = self._lost_person(closest)
         if lost is not None:
             self._note_sighting_in_hold(closest, None if unusable else robot, age)
-            return _stop(unusable or lost, age)
+            return fail_safe(unusable or lost, age)
         if unusable is not None:
             self._note_stopped_sighting(closest)
-            return _stop(unusable, age)
+            return fail_safe(unusable, age)
         try:
             if closest.present:
                 decision = self._separation_decision(closest, robot, age)
@@ -299,7 +304,24 @@ class SafetyMonitor:
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
             self._note_stopped_sighting(closest)
-            return _stop(f"invalid input: {error}", age)
+            return fail_safe(f"invalid input: {error}", age)
+
+    def _clock_stepped_back(self, capture_s: float) -> None:
+        """A fresh capture older than one decided on: the clocks stepped back (the service
+        decides only the newest capture, and a lockstep simulator may start again). What is
+        kept by capture time is brought back to it, each the cautious way: a hold runs its
+        whole time again from here, a sighting is as recent as this capture, and the S of the
+        last person in view is forgotten (a predicted reach with nobody in view then stops
+        the robot), or a newer sighting could never replace it."""
+        self.clock_steps_back += 1
+        if self._near is not None:
+            self._near = (min(self._near[0], capture_s), self._near[1])
+        if self._near_in_hold is not None:
+            self._near_in_hold = (min(self._near_in_hold[0], capture_s), self._near_in_hold[1])
+        if self._lost_since is not None:
+            self._lost_since = capture_s
+        self._last_lost_capture = min(self._last_lost_capture, capture_s)
+        self._recent_terms = None
 
     def _robot_unusable(self, robot: RobotStatus | None, now_s: float) -> str | None:
         """Why the robot state cannot be decided with, or None."""
@@ -530,5 +552,6 @@ class SafetyMonitor:
         return params, travel.reaction / t_r
 
 
-def _stop(reason: str, age: float | None) -> Decision:
+def fail_safe(reason: str, age: float | None = None) -> Decision:
+    """k = 0, and why."""
     return Decision(0.0, "fail_safe", reason, None, None, age)

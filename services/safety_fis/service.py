@@ -37,6 +37,7 @@ from services.safety_fis.monitor import (
     ReachPrediction,
     RobotStatus,
     SafetyMonitor,
+    fail_safe,
     horizon_s,
     path_spheres,
     velocity_sigma,
@@ -103,6 +104,7 @@ class SafetyFis:
                                        by_capture_s=newest_for)  # fmt: skip
         # Every measurement of the newest capture: replicas of sensor fusion may disagree.
         self._capture_group: list[ClosestPoints] = []
+        self._group_overflowed = False  # more measurements of its capture than it holds
         self._group_lock = threading.Lock()
         self._robot = runtime.latest(keys.robot_state(settings.cell), RobotState, "robot_state",
                                      on_message=self._note_applied)  # fmt: skip
@@ -170,8 +172,14 @@ class SafetyFis:
         reach = None if prediction is None else reach_prediction(prediction)
         if closest is None:
             decision = self._monitor.decide(None, status, now_ns / 1e9, reach)
+        elif (group := self._capture_of(closest)) is None:
+            # Those it could not hold may be the replica that sees the person nearest.
+            decision = fail_safe(
+                f"more than {MAX_SAME_CAPTURE} measurements of one capture (too many sensor "
+                "fusion replicas, or a link duplicating)"
+            )
         else:
-            measurements = [measurement(m) for m in self._capture_of(closest)]
+            measurements = [measurement(m) for m in group]
             decision, _ = self._monitor.decide_least(measurements, status, now_ns / 1e9, reach)
         # A fail-safe stop rests on the absence of fresh data: it is as new as "now".
         fresh = closest is not None and decision.mode != "fail_safe"
@@ -193,17 +201,24 @@ class SafetyFis:
             if group and group[0].source_stamp_ns == message.source_stamp_ns:
                 if len(group) < MAX_SAME_CAPTURE:
                     group.append(message)
+                elif not self._group_overflowed:
+                    self._group_overflowed = True
+                    self._runtime.counters.add("same_capture.overflow")
                 self._runtime.counters.add("same_capture.closest")
             else:
                 self._capture_group = [message]
+                self._group_overflowed = False
         self._wake.set()
 
-    def _capture_of(self, closest: ClosestPoints) -> list[ClosestPoints]:
-        """Every measurement of the capture of `closest` that arrived (one per replica)."""
+    def _capture_of(self, closest: ClosestPoints) -> list[ClosestPoints] | None:
+        """Every measurement of the capture of `closest` that arrived (one per replica);
+        None when more arrived than a group holds."""
         with self._group_lock:
-            group = list(self._capture_group)
+            group, overflowed = list(self._capture_group), self._group_overflowed
         if not group or group[0].source_stamp_ns != closest.source_stamp_ns:
             return [closest]
+        if overflowed:
+            return None
         return group if any(m is closest for m in group) else [*group, closest]
 
     def _now_ns(self, closest: ClosestPoints | None, robot: RobotState | None) -> int:

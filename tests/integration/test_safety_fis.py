@@ -239,3 +239,24 @@ def test_replicas_measurements_of_one_capture_are_all_decided_on(cell):
     on_it = wait_for(lambda: [o for o in overrides if o.source_stamp_ns == capture], 5,
                      "a decision on the capture")  # fmt: skip
     assert all(o.k == 0.0 for o in on_it), [(o.k, o.reason) for o in on_it]
+
+
+def test_more_measurements_of_one_capture_than_a_group_holds_stop_the_robot(cell):
+    """Eight copies of a far measurement fill the group (a link duplicating); a replica that
+    sees the person at 0.3 m arrives ninth, a far one tenth: the near one is not lost."""
+    publisher, overrides, _, fis_runtime = cell
+    past_the_start_hold(publisher, overrides)
+    far = closest(1, 3.0)
+    capture = far.source_stamp_ns
+    near = closest(9, 0.3).model_copy(update={"source_stamp_ns": capture})
+    for seq in range(1, 9):
+        publisher.put(encode(far.model_copy(update={"seq": seq})))
+    publisher.put(encode(near))
+    publisher.put(encode(far.model_copy(update={"seq": 10})))
+    counters = fis_runtime.counters
+    wait_for(lambda: counters.snapshot().get("same_capture.closest", 0) == 9, 5, "the group")
+    assert counters.snapshot()["same_capture.overflow"] == 1
+    sent = len(overrides)
+    wait_for(lambda: len(overrides) > sent + 2, 5, "heartbeats on the capture")
+    last = overrides[-1]
+    assert last.k == 0.0 and last.reason.startswith("more than 8 measurements of one capture")

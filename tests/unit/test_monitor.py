@@ -565,3 +565,29 @@ def test_a_reach_seen_by_replicas_is_judged_by_the_largest_s_of_their_last_captu
     nobody = ClosestMeasurement(capture_s=9.98, present=False)
     reached = monitor.decide(nobody, robot, 10.0, ReachPrediction(9.95, 1))
     assert reached.k < 1.0 and reached.terms == largest
+
+
+def test_a_hold_running_when_the_clock_steps_back_runs_its_time_again_from_there():
+    """Lost at 0.6 m, then the wall clock steps back 20 s: the hold neither waits 20 s for
+    the clock to catch up nor ends at once; it runs its whole second from the step."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0).k < 1.0
+    assert _lost_frames(monitor, 10.0, 6) == [0.0] * 6
+    ks = _lost_frames(monitor, 10.2 - 20.0, 40)
+    assert ks[:31] == [0.0] * 31 and ks[31:] == [1.0] * 9
+    assert monitor.clock_steps_back == 1
+
+
+def test_a_predicted_reach_after_the_clock_steps_back_is_judged_by_no_older_s():
+    monitor = SafetyMonitor()
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
+    box = (np.array([0.4, -0.05, 0.0]), np.array([0.5, 0.05, 0.35]))
+    standing = monitor.decide(_closest(distance=1.5, capture_s=9.98), robot, 10.0)
+    # 60 s back: someone coming fast, then nobody, with a reach predicted into the path.
+    back = _robot(-50.0, 0.3, spheres_ahead=robot.spheres_ahead)
+    coming = _closest(distance=2.5, v_h=(-1.0, 0.0, 0.0), capture_s=-50.02)
+    seen = monitor.decide(coming, back, -50.0)
+    assert seen.k == 1.0 and seen.terms.s > standing.terms.s
+    hidden = monitor.decide(ClosestMeasurement(-49.99, present=False), back, -49.98,
+                            ReachPrediction(-49.99, 1, box))  # fmt: skip
+    assert hidden.predicted_reach and hidden.terms.s == seen.terms.s
