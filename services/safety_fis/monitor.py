@@ -236,6 +236,8 @@ class SafetyMonitor:
         # (capture, S's terms) of the last decision on a person in view: the S a predicted
         # reach is judged by when perception has just lost the person it was predicted from.
         self._recent_terms: tuple[float, SeparationTerms] | None = None
+        self._newest_capture_s = -math.inf  # of the measurements decided on
+        self.clock_steps_back = 0
 
     # -- latency -------------------------------------------------------------------------------
 
@@ -273,35 +275,77 @@ class SafetyMonitor:
         prediction: ReachPrediction | None = None,
     ) -> Decision:
         if closest is None:
-            return _stop("no closest-point measurement yet", None)
+            return fail_safe("no closest-point measurement yet", None)
         age = now_s - closest.capture_s
         timeout = min(self.config.closest_timeout_s, self.reaction_time_s())
         stale = self._stale("closest point", age, timeout)
         if stale is not None:
-            return _stop(stale, age)
-        if robot is None:
-            return _stop("no robot state yet", age)
-        stale = self._stale("robot state", now_s - robot.stamp_s,
-                            self.config.robot_state_timeout_s)  # fmt: skip
-        if stale is not None:
-            return _stop(stale, age)
+            return fail_safe(stale, age)
+        if closest.capture_s < self._newest_capture_s:
+            self._clock_stepped_back(closest.capture_s)
+        self._newest_capture_s = closest.capture_s
+        # A measurement the robot stops on for want of a robot state still shows whom
+        # perception sees: the lost-person hold goes on counting, and a sighting is near.
+        unusable = self._robot_unusable(robot, now_s)
         lost = self._lost_person(closest)
         if lost is not None:
-            self._note_sighting_in_hold(closest, robot, age)
-            return _stop(lost, age)
+            self._note_sighting_in_hold(closest, None if unusable else robot, age)
+            return fail_safe(unusable or lost, age)
+        if unusable is not None:
+            self._note_stopped_sighting(closest)
+            return fail_safe(unusable, age)
         try:
             if closest.present:
                 decision = self._separation_decision(closest, robot, age)
-                self._near = (closest.capture_s, decision.distance_m) if decision.k < 1.0 else None
+                self._note_sighting(closest.capture_s, decision.distance_m, decision.k < 1.0)
                 self._note_terms(closest.capture_s, decision.terms)
             else:
                 decision = Decision(1.0, self.config.mode, "no person in view", None, None, age)
             return self._with_prediction(decision, robot, prediction, now_s)
         except ValueError as error:
-            # The robot stops on this measurement: whoever it shows is a near sighting.
-            if closest.present and math.isfinite(closest.distance_m):
-                self._near = (closest.capture_s, float(closest.distance_m))
-            return _stop(f"invalid input: {error}", age)
+            self._note_stopped_sighting(closest)
+            return fail_safe(f"invalid input: {error}", age)
+
+    def _clock_stepped_back(self, capture_s: float) -> None:
+        """A fresh capture older than one decided on: the clocks stepped back (the service
+        decides only the newest capture, and a lockstep simulator may start again). What is
+        kept by capture time is brought back to it, each the cautious way: a hold runs its
+        whole time again from here, a sighting is as recent as this capture, and the S of the
+        last person in view is forgotten (a predicted reach with nobody in view then stops
+        the robot), or a newer sighting could never replace it."""
+        self.clock_steps_back += 1
+        if self._near is not None:
+            self._near = (min(self._near[0], capture_s), self._near[1])
+        if self._near_in_hold is not None:
+            self._near_in_hold = (min(self._near_in_hold[0], capture_s), self._near_in_hold[1])
+        if self._lost_since is not None:
+            self._lost_since = capture_s
+        self._last_lost_capture = min(self._last_lost_capture, capture_s)
+        self._recent_terms = None
+
+    def _robot_unusable(self, robot: RobotStatus | None, now_s: float) -> str | None:
+        """Why the robot state cannot be decided with, or None."""
+        if robot is None:
+            return "no robot state yet"
+        return self._stale("robot state", now_s - robot.stamp_s,
+                           self.config.robot_state_timeout_s)  # fmt: skip
+
+    def _note_sighting(self, capture_s: float, distance_m: float, near: bool) -> None:
+        """Keep the near sighting the lost-person hold starts from. Of one capture (sensor
+        fusion replicas, decided in turn), the nearest near sighting stands: a replica that
+        shows nobody within nu*S does not clear another's that did, whichever came first."""
+        same_capture = self._near is not None and self._near[0] == capture_s
+        if near:
+            if not (same_capture and self._near[1] <= distance_m):
+                self._near = (capture_s, distance_m)
+        elif not same_capture:
+            self._near = None
+
+    def _note_stopped_sighting(self, closest: ClosestMeasurement) -> None:
+        """The robot stops on this measurement (invalid input, no usable robot state): whoever
+        it shows is a near sighting."""
+        if closest.present and math.isfinite(closest.distance_m):
+            self._note_sighting(closest.capture_s, float(closest.distance_m), near=True)
 
     def _stale(self, what: str, age: float, timeout: float) -> str | None:
         """Why an input of this age cannot be used, or None."""
@@ -381,14 +425,15 @@ class SafetyMonitor:
                 f"{closest.capture_s - seen_s:.2f} s ago")  # fmt: skip
 
     def _note_sighting_in_hold(
-        self, closest: ClosestMeasurement, robot: RobotStatus, age: float
+        self, closest: ClosestMeasurement, robot: RobotStatus | None, age: float
     ) -> None:
         """Whoever is seen within nu*S during a hold is the near sighting the hold ends on
-        (an invalid one counts as near, as outside a hold)."""
+        (an invalid one, or one without a usable robot state, counts as near, as outside a
+        hold)."""
         if not closest.present or not math.isfinite(closest.distance_m):
             return
         try:
-            near = self._separation_decision(closest, robot, age).k < 1.0
+            near = robot is None or self._separation_decision(closest, robot, age).k < 1.0
         except ValueError:
             near = True
         if near:
@@ -414,6 +459,9 @@ class SafetyMonitor:
         volume = prediction.region_volume()
         if volume is None:
             raise ValueError(f"predicted region {prediction.region} has no volume in this cell")
+        if not np.all(np.asarray(volume[1], float) > np.asarray(volume[0], float)):
+            # A point or a flat box is no region a hand reaches into: a corrupt volume.
+            raise ValueError(f"predicted region {prediction.region}'s volume has no extent")
         spheres = np.asarray(robot.spheres_ahead, dtype=float)
         if spheres.ndim != 2 or spheres.shape[0] == 0 or spheres.shape[1] != 4:
             raise ValueError(f"robot path spheres of shape {spheres.shape}, not (N, 4)")
@@ -504,5 +552,6 @@ class SafetyMonitor:
         return params, travel.reaction / t_r
 
 
-def _stop(reason: str, age: float | None) -> Decision:
+def fail_safe(reason: str, age: float | None = None) -> Decision:
+    """k = 0, and why."""
     return Decision(0.0, "fail_safe", reason, None, None, age)

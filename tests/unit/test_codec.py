@@ -1,5 +1,6 @@
 import contextlib
 import json
+import math
 import struct
 
 import numpy as np
@@ -54,6 +55,18 @@ def _rewrite(payload: bytes, edit) -> bytes:
     raw = json.dumps(header).encode()
     raw += b" " * (-(8 + len(raw)) % 8)
     return MAGIC + struct.pack("<I", len(raw)) + raw + payload[8 + length :]
+
+
+@pytest.mark.parametrize("field", ["seq", "stamp_ns", "source_stamp_ns"])
+@pytest.mark.parametrize("message", SAMPLES, ids=lambda s: type(s).__name__)
+def test_a_stamp_beyond_int64_is_refused(message, field):
+    """JSON carries integers of any size: one past int64 nanoseconds (year 2262) would
+    overflow where a service turns it into seconds, so it never gets that far."""
+    payload = _rewrite(encode(message), lambda header: header["v"].__setitem__(field, 2**63))
+    with pytest.raises(CodecError):
+        decode(type(message), payload)
+    fits = _rewrite(encode(message), lambda header: header["v"].__setitem__(field, 2**63 - 1))
+    assert getattr(decode(type(message), fits), field) == 2**63 - 1
 
 
 def _depth_payload() -> bytes:
@@ -226,6 +239,24 @@ def test_a_robot_state_without_link_spheres_is_refused():
     })  # fmt: skip
     with pytest.raises(CodecError, match="no link spheres"):
         decode(m.RobotState, encode(bodiless))
+
+
+def test_a_robot_state_with_a_sphere_larger_than_any_arm_link_is_refused():
+    # The self-filter removes every point within a link sphere: a 50 m one, everybody.
+    state = next(s for s in SAMPLES if isinstance(s, m.RobotState))
+    spheres = np.array(state.link_spheres)
+    spheres[0, 3] = 50.0
+    huge = m.RobotState.model_construct(**{**dict(state), "link_spheres": spheres})
+    with pytest.raises(CodecError, match="link sphere over 1"):
+        decode(m.RobotState, encode(huge))
+
+
+@pytest.mark.parametrize("field", ["fx", "fy"])
+def test_camera_info_with_an_infinite_focal_length_is_refused(field):
+    # Every pixel's ray would lie on the optical axis: the whole view in one line.
+    info = next(s for s in SAMPLES if isinstance(s, m.CameraInfo))
+    with pytest.raises(ValueError, match="finite"):
+        m.CameraInfo(**{**info.model_dump(), field: math.inf})
 
 
 def test_a_closest_pair_needs_its_robot_state_and_every_spheres_gap():

@@ -179,6 +179,36 @@ def test_a_person_stopped_on_as_invalid_input_is_held_for_when_they_vanish():
     assert gone.reason.startswith("person lost from view 0.30 m")
 
 
+def test_a_person_seen_while_the_robot_state_is_stale_is_held_for_when_they_vanish():
+    """The bridge's state stalls while the person walks up (stopped on the stale state);
+    it comes back in the frame where perception loses them, 0.3 m from the robot."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    stalled = _robot(9.95, 0.3)
+    for i, distance in enumerate((1.2, 0.9, 0.6, 0.3)):
+        capture = 10.0 + i / 30
+        decision = monitor.decide(_closest(distance=distance, capture_s=capture), stalled,
+                                  capture + 0.01)  # fmt: skip
+        assert decision.k == 0.0 and decision.reason.startswith("robot state")
+    ks = _lost_frames(monitor, 10.0 + 4 / 30, 32)
+    assert ks[:30] == [0.0] * 30 and ks[-1] == 1.0
+    # Without any robot state yet, likewise.
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.3), None, 10.0).reason == "no robot state yet"
+    assert _lost_frames(monitor, 10.0, 1) == [0.0]
+
+
+def test_a_hold_runs_on_while_the_robot_state_is_stale_and_ends_on_a_sighting_then():
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.4, capture_s=9.98), ROBOT, 10.0).k < 1.0
+    # Lost, then seen far away (3 m) only while the robot state is stale, to the hold's end.
+    for i in range(31):
+        t = 10.0 + i / 30
+        seen = ClosestMeasurement(t, present=False) if i < 2 else _closest(3.0, capture_s=t)
+        assert monitor.decide(seen, _robot(t - 0.1, 0.3), t + 0.01).k == 0.0
+    # No usable robot state, no telling how near they were: hidden at once, held for again.
+    assert _lost_frames(monitor, 10.0 + 31 / 30, 3) == [0.0] * 3
+
+
 def test_a_person_seen_near_during_the_hold_is_held_for_when_lost_again():
     """0.4 m, hidden, seen at 0.4 m all through the hold, hidden again when it runs out (the
     arm in the way, say): seen 0.4 m away 1/30 s before, they are held for again."""
@@ -248,6 +278,21 @@ def test_replicas_that_disagree_whether_anyone_is_there_stop_the_robot():
     for order in ((_closest(distance=0.6), nobody), (nobody, _closest(distance=0.6))):
         decision, _ = SafetyMonitor().decide_least(list(order), ROBOT, 10.0)
         assert decision.k < 1.0
+
+
+def test_a_replica_that_sees_nobody_near_does_not_clear_anothers_near_sighting():
+    """Two replicas of one capture: one sees the person coming fast at 0.85 m (k = 0), the
+    other the same person standing at 0.92 m (k = 1). Hidden from both next, they are held
+    for, whichever replica was decided first."""
+    coming = _closest(distance=0.85, v_h=(-1.6, 0.0, 0.0), robot_k=0.0)  # the robot stopped
+    standing = _closest(distance=0.92, robot_k=0.0)
+    assert SafetyMonitor().decide(standing, ROBOT, 10.0).k == 1.0
+    for order in ((coming, standing), (standing, coming)):
+        monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+        assert monitor.decide_least(list(order), ROBOT, 10.0)[0].k == 0.0
+        gone = ClosestMeasurement(10.013, present=False)
+        decision, _ = monitor.decide_least([gone, gone], _robot(10.02, 0.3), 10.023)
+        assert decision.k == 0.0 and decision.reason.startswith("person lost from view 0.85 m")
 
 
 @pytest.mark.parametrize("reading_c", [0.0, -40.0, 95.0, math.nan, None])
@@ -458,6 +503,10 @@ def test_a_predicted_region_is_where_the_prediction_says_not_the_default_cells_b
     # A region of no known volume (a model of another cell sent without its boxes).
     unknown = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 7))
     assert unknown.k == 0.0 and "region 7 has no volume" in unknown.reason
+    # A volume with no extent (a corrupt message) is no region a hand reaches into.
+    point = (np.array([2.0, 2.0, 0.0]), np.array([2.0, 2.0, 0.0]))
+    corrupt = monitor.decide(closest, over_box_1, 10.0, ReachPrediction(9.98, 1, point))
+    assert corrupt.k == 0.0 and "region 1's volume has no extent" in corrupt.reason
 
 
 def test_a_predicted_reach_counts_when_perception_has_just_lost_the_person():
@@ -516,3 +565,29 @@ def test_a_reach_seen_by_replicas_is_judged_by_the_largest_s_of_their_last_captu
     nobody = ClosestMeasurement(capture_s=9.98, present=False)
     reached = monitor.decide(nobody, robot, 10.0, ReachPrediction(9.95, 1))
     assert reached.k < 1.0 and reached.terms == largest
+
+
+def test_a_hold_running_when_the_clock_steps_back_runs_its_time_again_from_there():
+    """Lost at 0.6 m, then the wall clock steps back 20 s: the hold neither waits 20 s for
+    the clock to catch up nor ends at once; it runs its whole second from the step."""
+    monitor = SafetyMonitor(MonitorConfig(lost_person_hold_s=1.0))
+    assert monitor.decide(_closest(distance=0.6, capture_s=9.98), ROBOT, 10.0).k < 1.0
+    assert _lost_frames(monitor, 10.0, 6) == [0.0] * 6
+    ks = _lost_frames(monitor, 10.2 - 20.0, 40)
+    assert ks[:31] == [0.0] * 31 and ks[31:] == [1.0] * 9
+    assert monitor.clock_steps_back == 1
+
+
+def test_a_predicted_reach_after_the_clock_steps_back_is_judged_by_no_older_s():
+    monitor = SafetyMonitor()
+    robot = _robot(10.0, 0.3, spheres_ahead=np.array([[0.45, 0.0, 0.38, 0.05]]))
+    box = (np.array([0.4, -0.05, 0.0]), np.array([0.5, 0.05, 0.35]))
+    standing = monitor.decide(_closest(distance=1.5, capture_s=9.98), robot, 10.0)
+    # 60 s back: someone coming fast, then nobody, with a reach predicted into the path.
+    back = _robot(-50.0, 0.3, spheres_ahead=robot.spheres_ahead)
+    coming = _closest(distance=2.5, v_h=(-1.0, 0.0, 0.0), capture_s=-50.02)
+    seen = monitor.decide(coming, back, -50.0)
+    assert seen.k == 1.0 and seen.terms.s > standing.terms.s
+    hidden = monitor.decide(ClosestMeasurement(-49.99, present=False), back, -49.98,
+                            ReachPrediction(-49.99, 1, box))  # fmt: skip
+    assert hidden.predicted_reach and hidden.terms.s == seen.terms.s
