@@ -63,7 +63,7 @@ class InForce:
 class _Source:
     watchdog: Watchdog
     k: float = 0.0
-    received_at: float = -math.inf  # and received
+    received_at: float = -math.inf  # when its last accepted override was received
     source_stamp_ns: int | None = None
     measurement_expires_at: float = -math.inf  # monotonic: after it, k counts as 0
     rejections: tuple[Rejection, ...] = ()  # since the last accepted override

@@ -455,7 +455,9 @@ class SensorFusion:
         if thermal is None or abs(thermal.source_stamp_ns - stamp_ns) > 0.05e9:
             return None
         info = self._infos.get(thermal.camera)
-        if info is None or thermal.temperature_c.shape != _shape_of(info):
+        if info is None:  # nor a thermal camera in the pipeline
+            return None
+        if thermal.temperature_c.shape != _shape_of(info):
             self._runtime.counters.add("thermal_frames_wrong_shape")
             self._throttled.warning("thermal_shape", "thermal frame of %s unlike its camera "
                                     "info: temperatures unknown", thermal.camera)  # fmt: skip
