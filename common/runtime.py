@@ -505,5 +505,16 @@ def query_status(session: zenoh.Session, cell: str, timeout_s: float = 2.0) -> l
         if reply.ok is None:
             continue
         with contextlib.suppress(CodecError):
-            replies.append(decode(ServiceStatus, reply.ok.payload.to_bytes()))
+            status = decode(ServiceStatus, reply.ok.payload.to_bytes())
+            key = str(reply.ok.key_expr)
+            # Access control lets a service reply only on its own keys, but a service's
+            # output subtree (`hrc/*/robot/**`) holds keys shaped like a status key, and a
+            # payload may name any service: the key must be that service's status key.
+            if status.service in keys.SERVICES and key == keys.status(
+                cell, status.service, status.instance
+            ):
+                replies.append(status)
+            else:
+                log.warning("a status reply on %s claims to be %s/%s: ignored", key,
+                            status.service, status.instance)  # fmt: skip
     return replies

@@ -26,18 +26,25 @@ class CredentialsError(ValueError):
 
 
 def read_identities(dictionary_file: Path) -> list[str]:
-    """User names of a zenoh usrpwd dictionary (`user:password` per line)."""
+    """User names of a zenoh usrpwd dictionary (`user:password` per line), read as zenoh
+    reads it: every line is an identity, so a comment or blank line is refused here with its
+    line number (zenoh refuses the file without one, and reads `#user:pw` as a user
+    `#user` who can log in)."""
     try:
         lines = dictionary_file.read_text().splitlines()
     except OSError as exc:
         raise CredentialsError(f"cannot read {dictionary_file}: {exc.strerror}") from None
     users = []
     for number, line in enumerate(lines, 1):
+        where = f"{dictionary_file}:{number}"
         if not line.strip() or line.lstrip().startswith("#"):
-            continue
+            raise CredentialsError(f"{where}: a blank or comment line (zenoh takes every line "
+                                   "as user:password; remove it)")  # fmt: skip
         user, sep, password = line.partition(":")
         if not sep or not user.strip() or not password:
-            raise CredentialsError(f"{dictionary_file}:{number}: expected user:password")
+            raise CredentialsError(f"{where}: expected user:password")
+        if user.strip() in users:
+            raise CredentialsError(f"{where}: {user.strip()} is listed twice")
         users.append(user.strip())
     if not users:
         raise CredentialsError(f"{dictionary_file} lists no identity")

@@ -51,10 +51,20 @@ def test_no_safety_identity_is_an_error():
 
 def test_dictionary_parsing(tmp_path):
     path = tmp_path / "creds.txt"
-    path.write_text("# comment\nsafety_fis:pw1\n\nrobot_bridge:pw:with:colons\n")
+    path.write_text("safety_fis:pw1\nrobot_bridge:pw:with:colons\n")
     assert read_identities(path) == ["safety_fis", "robot_bridge"]
     path.write_text("broken-line\n")
     with pytest.raises(CredentialsError, match="user:password"):
+        read_identities(path)
+    # zenoh refuses the file for a blank or comment line, and reads "#user:pw" as a user
+    # "#user" who can log in: each is refused here with its line.
+    for text in ("# team\nsafety_fis:pw\n", "safety_fis:pw\n\nobserver:pw\n",
+                 "#observer:old\nsafety_fis:pw\n"):  # fmt: skip
+        path.write_text(text)
+        with pytest.raises(CredentialsError, match=r"creds\.txt:[12]: a blank or comment line"):
+            read_identities(path)
+    path.write_text("safety_fis:first\nsafety_fis:second\n")
+    with pytest.raises(CredentialsError, match="listed twice"):
         read_identities(path)
     with pytest.raises(CredentialsError):
         read_identities(tmp_path / "missing.txt")
