@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -217,15 +218,21 @@ def test_scenarios_reproduce_needs_runs_to_run_again(tmp_path):
     assert result.returncode == 2 and "no runs with these settings" in result.stderr
 
 
+def _sigint_at_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_scenarios_stopped_with_ctrl_c_keep_their_journal_and_print_no_traceback(tmp_path):
     journal = tmp_path / "runs.jsonl"
     # A session of its own, so the interrupt reaches the runner and its workers as Ctrl-C
     # in a terminal reaches the foreground process group, and nothing else.
+    # SIGINT at its default too: a shell's background job (a CI started with `&`) hands
+    # its children SIGINT ignored, and Python then keeps it so, as a terminal's job would.
     process = subprocess.Popen(
         [sys.executable, "-m", "tools.scenarios", "--seeds", "40", "--jobs", "2",
          "--duration", "1", "--modes", "fis", "--out", str(tmp_path)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
+        start_new_session=True, preexec_fn=_sigint_at_default,
     )  # fmt: skip
     _, stderr = interrupt_when(
         process, lambda: journal.exists() and journal.read_text().count("\n") >= 1, 120,
