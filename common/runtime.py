@@ -14,6 +14,7 @@ keeps three promises for every service:
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import logging
 import queue
 import signal
@@ -469,8 +470,10 @@ S = TypeVar("S", bound=ServiceSettings)
 
 
 def run_service(service: str, settings: S, build: Callable[[ServiceRuntime, S], Node]) -> int:
-    """The lifecycle of a service process: logs, runtime, node, run until SIGTERM/SIGINT."""
+    """The lifecycle of a service process: logs, runtime, node, run until SIGTERM/SIGINT.
+    SIGUSR1 writes every thread's stack to stderr (a process that seems wedged says where)."""
     configure_logging(settings.log_level)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         with (
             threadpool_limits(limits=settings.compute_threads),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -78,7 +79,17 @@ class Cell:
         process = self.processes[name]
         if process.poll() is None:
             process.send_signal(sig)
-        return process.wait(timeout_s)
+        try:
+            return process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            # Its stacks (run_service dumps them on SIGUSR1) say where it was: once in CI a
+            # bridge outlived SIGTERM by 15 s.
+            process.send_signal(signal.SIGUSR1)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                process.wait(2)
+            raise AssertionError(f"{name} still running {timeout_s} s after "
+                                 f"{signal.Signals(sig).name}; its log:\n"
+                                 f"{self.log(name)[-3000:]}") from None  # fmt: skip
 
     def close(self) -> None:
         try:

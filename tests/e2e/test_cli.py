@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from launcher.supervisor import free_port
-from tests.conftest import REPO, interrupt_when
+from tests.conftest import REPO, interrupt_when, wait_for
 
 pytestmark = pytest.mark.e2e
 MODULES = ("services.router", "services.robot_bridge", "services.workcell_sim",
@@ -283,3 +283,24 @@ def test_a_service_computes_on_the_threads_it_is_configured_for(variables, expec
     if set(json.loads(lines["outside"])) == {expected}:
         pytest.skip(f"numpy starts with {expected} BLAS thread(s) here: the limit is not seen")
     assert set(json.loads(lines["inside"])) == {expected}
+
+
+def test_sigusr1_writes_every_threads_stack_and_the_service_goes_on(tmp_path):
+    """A service that seems wedged says where it is; then SIGTERM still stops it cleanly."""
+    log_path = tmp_path / "bridge.log"
+    with open(log_path, "wb") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "services.robot_bridge", "--cell", "usr1",
+             "--connect", f"tcp/127.0.0.1:{free_port()}"],  # nobody there: it waits
+            cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    try:
+        wait_for(lambda: "cannot reach" in log_path.read_text(), 30, "the wait for a router")
+        process.send_signal(signal.SIGUSR1)
+        wait_for(lambda: "most recent call first" in log_path.read_text(), 10, "the stacks")
+        assert process.poll() is None
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(15) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
