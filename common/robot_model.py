@@ -33,6 +33,8 @@ IntArray = NDArray[np.intp]
 SPHERE_FILE_FORMAT = 1
 # A robot state this close to the frames is of their instant (125 Hz: usually within 4 ms).
 EXTRAPOLATE_FROM_S = 0.001
+# A robot state's sphere centres this close to the model's are the model's robot.
+SPHERE_MATCH_M = 1e-3
 
 _SIA5D_SPHERE_FILE = "sia5d_spheres.json"
 
@@ -251,6 +253,17 @@ class RobotModel:
         stands (a robot state's joints and TCP pose)."""
         base = np.asarray(tcp_pose, dtype=np.float64) @ np.linalg.inv(self.tcp_pose(q))
         return self.with_base_transform(base)
+
+    def describes(self, q: ArrayLike, tcp_pose: ArrayLike, centres: ArrayLike) -> bool:
+        """Whether a robot state's link sphere centres (N, 3) are this model's, mounted where
+        its tool frame says, within `SPHERE_MATCH_M`: where they are not (another robot,
+        another tool frame, a gripper's spheres) the model cannot say where they go next.
+        Radii are the state's to choose (a payload, padding)."""
+        centres = np.asarray(centres, dtype=np.float64)
+        modelled = self.mounted_as(q, tcp_pose).link_spheres(q)[0]
+        return modelled.shape == centres.shape and bool(
+            np.allclose(modelled, centres, rtol=0.0, atol=SPHERE_MATCH_M)
+        )
 
     # ----------------------------------------------------------------------------- kinematics
     def _as_q(self, q: ArrayLike) -> FloatArray:

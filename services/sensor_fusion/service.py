@@ -64,9 +64,6 @@ STALE_CAMERA_S = 0.5
 # Frames this much older than the last frame set mean a clock step, not a late frame.
 CLOCK_STEP_S = 1.0
 INFO_RETRY_S = 1.0  # ask again for missing camera info at most this often
-# A robot state's spheres further than this from the model's, mounted where its tool frame
-# says, are not the robot the model describes: they are used as sent, not moved on.
-SPHERE_MATCH_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -487,18 +484,15 @@ class SensorFusion:
         q_at = joints_moved_on(q, state.q_dot, (stamp_ns - state.stamp_ns) / 1e9)
         if q_at is None:
             return q, spheres
-        mounted = self._model.mounted_as(state.q, state.tcp_pose)
-        centres_now = mounted.link_spheres(q)[0]
-        if centres_now.shape != spheres[:, :3].shape or not np.allclose(
-            centres_now, spheres[:, :3], rtol=0.0, atol=SPHERE_MATCH_M
-        ):
+        if not self._model.describes(q, state.tcp_pose, spheres[:, :3]):
             # Another robot, another tool frame: its own spheres, as old as the state.
             self._runtime.counters.add("robot_states_unlike_model")
             self._throttled.warning("unlike_model", "the robot state's link spheres are not the "
                                     "model's where its tool frame puts it: used as sent, not "
                                     "moved on to the frames' instant")  # fmt: skip
             return q, spheres
-        return q_at, np.column_stack([mounted.link_spheres(q_at)[0], spheres[:, 3]])
+        centres = self._model.mounted_as(q, state.tcp_pose).link_spheres(q_at)[0]
+        return q_at, np.column_stack([centres, spheres[:, 3]])
 
     def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
         perceived = self._perceive(frames)

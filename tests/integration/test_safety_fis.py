@@ -13,9 +13,11 @@ from common import keys
 from common.codec import encode
 from common.messages import ClosestPoints, RegionPrediction, RobotState, SpeedOverride
 from common.regions import region_bounds
+from common.robot_model import sia5d
 from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
+from services.safety_fis.monitor import horizon_s
 from services.safety_fis.service import SafetyFis
 from services.safety_fis.settings import SafetyFisSettings
 from tests.conftest import wait_for
@@ -260,3 +262,49 @@ def test_more_measurements_of_one_capture_than_a_group_holds_stop_the_robot(cell
     wait_for(lambda: len(overrides) > sent + 2, 5, "heartbeats on the capture")
     last = overrides[-1]
     assert last.k == 0.0 and last.reason.startswith("more than 8 measurements of one capture")
+
+
+def _robot_state(q: np.ndarray, q_dot: np.ndarray, tool: np.ndarray | None = None) -> RobotState:
+    model = sia5d()
+    centres, radii, links = model.link_spheres(q)
+    now = time.time_ns()
+    tcp = model.tcp_pose(q) if tool is None else model.tcp_pose(q) @ tool
+    return RobotState(
+        cell=CELL, seq=1, stamp_ns=now, source_stamp_ns=now, q=q, q_dot=q_dot, tcp_pose=tcp,
+        link_spheres=np.column_stack([centres, radii]), sphere_link=links.astype(np.int16),
+        link_names=model.link_names, applied_k=1.0, k_override=1.0, k_watchdog=1.0,
+        mode="full", override_age_s=0.01, override_source_stamp_ns=None,
+        overrides_rejected=0, task_time_s=0.0, cycle=0, clock="realtime", stop_time_s=0.3,
+        rise_rate_per_s=2.0, control_period_s=0.008, watchdog_timeout_s=0.1,
+    )  # fmt: skip
+
+
+def test_the_path_ahead_of_a_robot_unlike_the_model_is_its_spheres_grown_by_its_travel(
+    isolated_session,
+):
+    settings = SafetyFisSettings(cell=CELL, instance="fis_path", mode="peer")
+    runtime = ServiceRuntime("safety_fis", settings, session=isolated_session)
+    try:
+        fis = SafetyFis(runtime, settings)
+        q, q_dot = np.array([0.3, 0.5, 0.0, -0.8, 0.0, 0.4, 0.0]), np.full(7, 1.0)
+        # The model's robot: its spheres now, then along its joint velocities.
+        as_modelled = _robot_state(q, q_dot)
+        path = fis._robot_status(as_modelled, with_path=True).spheres_ahead
+        n = len(as_modelled.link_spheres)
+        assert path.shape == (4 * n, 4)
+        np.testing.assert_array_equal(path[:n], as_modelled.link_spheres)
+        # A tool frame 0.2 m beyond the model's: the base it implies is 0.2 m off, so the
+        # path is the state's own spheres, each grown by the most any point may travel.
+        offset = np.eye(4)
+        offset[2, 3] = 0.2
+        other_tool = _robot_state(q, q_dot, tool=offset)
+        status = fis._robot_status(other_tool, with_path=True)
+        travel = settings.robot_max_speed_m_s * horizon_s(
+            fis._monitor.config.separation, status, fis._monitor.reaction_time_s()
+        )
+        np.testing.assert_allclose(status.spheres_ahead[:, :3], other_tool.link_spheres[:, :3])
+        np.testing.assert_allclose(status.spheres_ahead[:, 3],
+                                   other_tool.link_spheres[:, 3] + travel)  # fmt: skip
+        assert travel > 0.4  # 1 m/s over T_R, a control period and T_S
+    finally:
+        runtime.close()

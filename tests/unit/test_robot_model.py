@@ -214,3 +214,15 @@ def test_a_robot_state_is_moved_on_to_the_frames_only_beyond_a_millisecond():
     assert joints_moved_on(q, q_dot, 0.0009) is None  # lockstep: the state's own spheres
     assert np.allclose(joints_moved_on(q, q_dot, 0.004), 0.002)
     assert np.allclose(joints_moved_on(q, q_dot, -0.004), -0.002)  # frames before the state
+
+
+def test_a_model_describes_a_state_of_its_own_robot_and_not_one_with_another_tool():
+    model = sia5d()
+    q = np.array([0.3, 0.5, 0.0, -0.8, 0.0, 0.4, 0.0])
+    centres, _, _ = model.link_spheres(q)
+    assert model.describes(q, model.tcp_pose(q), centres)
+    offset = np.eye(4)
+    offset[2, 3] = 0.2  # a gripper's TCP 0.2 m beyond the flange: the base it implies is off
+    assert not model.describes(q, model.tcp_pose(q) @ offset, centres)
+    assert not model.describes(q, model.tcp_pose(q), centres[:-1])  # another robot
+    assert not model.describes(q, model.tcp_pose(q), centres + np.array([0.0, 0.0, 0.002]))
