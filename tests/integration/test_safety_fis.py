@@ -305,6 +305,6 @@ def test_the_path_ahead_of_a_robot_unlike_the_model_is_its_spheres_grown_by_its_
         np.testing.assert_allclose(status.spheres_ahead[:, :3], other_tool.link_spheres[:, :3])
         np.testing.assert_allclose(status.spheres_ahead[:, 3],
                                    other_tool.link_spheres[:, 3] + travel)  # fmt: skip
-        assert travel > 0.4  # 1 m/s over T_R, a control period and T_S
+        assert travel == pytest.approx(0.45)  # 1 m/s over T_R (0.15 s) and T_S (0.3 s)
     finally:
         runtime.close()
