@@ -254,13 +254,13 @@ class RobotModel:
         base = np.asarray(tcp_pose, dtype=np.float64) @ np.linalg.inv(self.tcp_pose(q))
         return self.with_base_transform(base)
 
-    def describes(self, q: ArrayLike, tcp_pose: ArrayLike, centres: ArrayLike) -> bool:
-        """Whether a robot state's link sphere centres (N, 3) are this model's, mounted where
-        its tool frame says, within `SPHERE_MATCH_M`: where they are not (another robot,
-        another tool frame, a gripper's spheres) the model cannot say where they go next.
-        Radii are the state's to choose (a payload, padding)."""
+    def describes(self, q: ArrayLike, centres: ArrayLike) -> bool:
+        """Whether a robot state's link sphere centres (N, 3) at joints `q` are this model's
+        (mounted as the state says, `mounted_as`) within `SPHERE_MATCH_M`: where they are
+        not (another robot, another tool frame, a gripper's spheres) the model cannot say
+        where they go next. Radii are the state's to choose (a payload, padding)."""
         centres = np.asarray(centres, dtype=np.float64)
-        modelled = self.mounted_as(q, tcp_pose).link_spheres(q)[0]
+        modelled = self.link_spheres(q)[0]
         return modelled.shape == centres.shape and bool(
             np.allclose(modelled, centres, rtol=0.0, atol=SPHERE_MATCH_M)
         )

@@ -245,13 +245,13 @@ class SafetyFis:
         horizon = horizon_s(self._monitor.config.separation, status,
                             self._monitor.reaction_time_s())  # fmt: skip
         spheres = np.asarray(robot.link_spheres, dtype=float)
-        if not self._model.describes(robot.q, robot.tcp_pose, spheres[:, :3]):
+        mounted = self._model.mounted_as(robot.q, robot.tcp_pose)
+        if not mounted.describes(robot.q, spheres[:, :3]):
             # Another tool frame, a gripper's spheres: the model cannot say where they go.
             # Each sphere grows by the farthest any robot point travels over the horizon.
             travel = self._monitor.config.robot_max_speed_m_s * horizon
             return replace(status, spheres_ahead=spheres + np.array([0.0, 0.0, 0.0, travel]))
-        base = np.asarray(robot.tcp_pose) @ np.linalg.inv(self._model.tcp_pose(robot.q))
-        path = path_spheres(self._model, spheres, robot.q, robot.q_dot, horizon, base)
+        path = path_spheres(mounted, spheres, robot.q, robot.q_dot, horizon)
         path[:, 3] = np.tile(spheres[:, 3], len(path) // len(spheres))  # the state's radii
         return replace(status, spheres_ahead=path)
 

@@ -484,15 +484,15 @@ class SensorFusion:
         q_at = joints_moved_on(q, state.q_dot, (stamp_ns - state.stamp_ns) / 1e9)
         if q_at is None:
             return q, spheres
-        if not self._model.describes(q, state.tcp_pose, spheres[:, :3]):
+        mounted = self._model.mounted_as(q, state.tcp_pose)
+        if not mounted.describes(q, spheres[:, :3]):
             # Another robot, another tool frame: its own spheres, as old as the state.
             self._runtime.counters.add("robot_states_unlike_model")
             self._throttled.warning("unlike_model", "the robot state's link spheres are not the "
                                     "model's where its tool frame puts it: used as sent, not "
                                     "moved on to the frames' instant")  # fmt: skip
             return q, spheres
-        centres = self._model.mounted_as(q, state.tcp_pose).link_spheres(q_at)[0]
-        return q_at, np.column_stack([centres, spheres[:, 3]])
+        return q_at, np.column_stack([mounted.link_spheres(q_at)[0], spheres[:, 3]])
 
     def _process(self, frames: dict[str, DepthFrame]) -> Perception | None:
         perceived = self._perceive(frames)

@@ -220,9 +220,10 @@ def test_a_model_describes_a_state_of_its_own_robot_and_not_one_with_another_too
     model = sia5d()
     q = np.array([0.3, 0.5, 0.0, -0.8, 0.0, 0.4, 0.0])
     centres, _, _ = model.link_spheres(q)
-    assert model.describes(q, model.tcp_pose(q), centres)
+    mounted = model.mounted_as(q, model.tcp_pose(q))
+    assert mounted.describes(q, centres)
     offset = np.eye(4)
     offset[2, 3] = 0.2  # a gripper's TCP 0.2 m beyond the flange: the base it implies is off
-    assert not model.describes(q, model.tcp_pose(q) @ offset, centres)
-    assert not model.describes(q, model.tcp_pose(q), centres[:-1])  # another robot
-    assert not model.describes(q, model.tcp_pose(q), centres + np.array([0.0, 0.0, 0.002]))
+    assert not model.mounted_as(q, model.tcp_pose(q) @ offset).describes(q, centres)
+    assert not mounted.describes(q, centres[:-1])  # another robot
+    assert not mounted.describes(q, centres + np.array([0.0, 0.0, 0.002]))
