@@ -170,6 +170,7 @@ class SafetyFis:
         prediction = self._prediction.peek()
         status = None if robot is None else self._robot_status(robot, prediction is not None)
         reach = None if prediction is None else reach_prediction(prediction)
+        steps_back = self._monitor.clock_steps_back
         if closest is None:
             decision = self._monitor.decide(None, status, now_ns / 1e9, reach)
         elif (group := self._capture_of(closest)) is None:
@@ -191,6 +192,11 @@ class SafetyFis:
                 self._decided.discard(self._decided_order.popleft())
         self._override_pub.put(self._message(decision, now_ns, source_ns))
         self._count(decision)
+        if self._monitor.clock_steps_back > steps_back:
+            self._runtime.counters.add("clock_steps_back")
+            self._throttled.warning("clock", "a fresh capture older than one decided on: the "
+                                    "clock stepped back, so the lost-person hold runs again "
+                                    "from it")  # fmt: skip
         self._last = decision
         return decision
 
@@ -304,6 +310,7 @@ class SafetyFis:
             "reaction_time_p99_s": self._monitor.reaction_p99_s,
             "reaction_time_samples": self._monitor.reaction_samples,
             "fis_mode": self._settings.fis_mode,
+            "clock_steps_back": self._monitor.clock_steps_back,
         }
 
     def _notes(self) -> tuple[str, ...]:

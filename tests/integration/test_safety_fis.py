@@ -308,3 +308,39 @@ def test_the_path_ahead_of_a_robot_unlike_the_model_is_its_spheres_grown_by_its_
         assert travel == pytest.approx(0.45)  # 1 m/s over T_R (0.15 s) and T_S (0.3 s)
     finally:
         runtime.close()
+
+
+def test_a_clock_stepped_back_is_counted_and_logged(isolated_session, caplog):
+    """A lockstep simulator started again: its captures are older than the one decided on."""
+    settings = SafetyFisSettings(cell=CELL, instance="fis_clock", mode="peer", clock="lockstep")
+    runtime = ServiceRuntime("safety_fis", settings, session=isolated_session)
+    closest_pub = isolated_session.declare_publisher(keys.closest(CELL))
+    state_pub = isolated_session.declare_publisher(keys.robot_state(CELL))
+    q = np.array([0.3, 0.5, 0.0, -0.8, 0.0, 0.4, 0.0])
+    try:
+        fis = SafetyFis(runtime, settings)
+        for stamp_ns in (40_000_000_000, 20_000_000_000):  # 40 s, then 20 s of sim time
+            state = _robot_state(q, np.zeros(7)).model_copy(
+                update={"stamp_ns": stamp_ns, "source_stamp_ns": stamp_ns, "clock": "lockstep"}
+            )
+            seen = closest(1, 1.5).model_copy(
+                update={"stamp_ns": stamp_ns, "source_stamp_ns": stamp_ns,
+                        "robot_state_stamp_ns": stamp_ns}
+            )  # fmt: skip
+
+            def arrived(state=state, seen=seen) -> bool:
+                # The older capture is refused as out of order for a while: sent until held.
+                state_pub.put(encode(state))
+                closest_pub.put(encode(seen))
+                latest = fis._closest.peek()
+                robot = fis._robot.peek()
+                return (latest is not None and latest.source_stamp_ns == seen.source_stamp_ns
+                        and robot is not None and robot.stamp_ns == state.stamp_ns)  # fmt: skip
+
+            wait_for(arrived, 5, f"the capture at {stamp_ns / 1e9:.0f} s")
+            fis.decide_and_publish()
+        assert runtime.counters.get("clock_steps_back") == 1
+        assert fis._status_details()["clock_steps_back"] == 1
+        assert "the clock stepped back" in caplog.text
+    finally:
+        runtime.close()
