@@ -79,3 +79,17 @@ def closest_pair(
     robot = centres[j] + radii[j] * unit
     return ClosestPair(distance, human.copy(), robot, int(sphere_link[j]), i, j, sphere_gaps,
                        nearest)  # fmt: skip
+
+
+def robot_gaps(points: NDArray[np.floating], spheres: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Each point's gap (P,) to the nearest sphere surface; inf without spheres."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    spheres = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
+    gaps = np.full(len(points), np.inf)
+    if len(spheres) == 0:
+        return gaps
+    for start in range(0, len(points), _BLOCK):
+        block = points[start : start + _BLOCK]
+        distances = np.linalg.norm(block[:, None, :] - spheres[None, :, :3], axis=2)
+        gaps[start : start + _BLOCK] = (distances - spheres[None, :, 3]).min(axis=1)
+    return gaps

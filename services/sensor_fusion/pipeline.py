@@ -8,7 +8,8 @@ paper's fig. 11 breakdown): foreground (eq. 11) and back-projection per camera, 
 voxel downsampling, robot self-filter, connected-voxel clustering with stable ids,
 temperatures from the thermal camera, closest pair (eq. 8), Kalman filter. The closest pair
 is sought over the people (every cluster not shown otherwise) and, within the decoy guard,
-over every cluster.
+over every cluster, however small: a hand seen on its own, its arm hidden, is too small to
+be a person candidate anywhere else.
 
 The detector is not a stage: it runs elsewhere at its own rate and only leaves verdicts in
 the `VerdictBook`; a cluster without a recent verdict counts as a person.
@@ -23,8 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.camera import CameraIntrinsics
-from services.sensor_fusion.closest import ClosestPair, closest_pair
-from services.sensor_fusion.clustering import ClusterTracker, euclidean_clusters
+from services.sensor_fusion.closest import ClosestPair, closest_pair, robot_gaps
+from services.sensor_fusion.clustering import NOISE, ClusterTracker, euclidean_clusters
 from services.sensor_fusion.fusion import Pinhole, sees_point, temperatures_at
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
@@ -65,6 +66,10 @@ class PerceptionConfig:
     voxel_m: float = 0.02
     cluster_tolerance_m: float = 0.06
     eps_worker: int = 40  # clusters with more points are person candidates
+    # Clusters smaller than eps_worker, of at least this many points, are fragments: they
+    # count only within the decoy guard of the robot. A hand seen on its own is about 36
+    # voxels of 2 cm; what the self-filter leaves of the robot is 1 or 2.
+    eps_fragment: int = 8
     robot_padding_m: float = 0.04
     # Within this distance of the robot every cluster counts for the closest pair, even one
     # the detector showed not a person: about the static part of S (B + C + Z_S + Z_R), where
@@ -167,7 +172,7 @@ class PerceptionPipeline:
         if len(points):
             points = points[remove_robot_points(points, spheres, self.config.robot_padding_m)]
         watch.lap("self_filter")
-        clusters = self._clusters(points, time_s, watch)
+        clusters = self._clusters(points, spheres, time_s, watch)
         temps = self._temperatures(clusters, temperature_c)
         watch.lap("thermal")
         pair, owner = self._closest(temps, spheres, sphere_link, self.config.decoy_guard_m)
@@ -209,12 +214,12 @@ class PerceptionPipeline:
         watch.lap("foreground")
         return np.vstack(parts) if parts else np.zeros((0, 3), np.float32)
 
-    def _clusters(self, points, time_s: float, watch: _Stopwatch) -> list[HumanCluster]:
+    def _clusters(self, points, spheres, time_s: float, watch: _Stopwatch) -> list[HumanCluster]:
         if len(points) == 0:
             self._ids.update(points, np.zeros(0, np.int32))
             watch.lap("clustering")
             return []
-        labels = euclidean_clusters(points, self.config.cluster_tolerance_m, self.config.eps_worker)
+        labels = self._candidate_labels(points, spheres)
         ids = self._ids.update(points, labels)
         watch.lap("clustering")
         self.verdicts.forget(set(self._ids.live_ids))
@@ -226,6 +231,23 @@ class PerceptionPipeline:
                                          np.full(len(members), np.nan, np.float32), label,
                                          confidence))  # fmt: skip
         return clusters
+
+    def _candidate_labels(self, points, spheres) -> NDArray[np.int32]:
+        """Cluster labels 0..K-1 of the person candidates: the clusters of eps_worker points or
+        more, by decreasing size, then the fragments within the decoy guard; -1 for the rest."""
+        config = self.config
+        labels = euclidean_clusters(points, config.cluster_tolerance_m,
+                                    min(config.eps_fragment, config.eps_worker))  # fmt: skip
+        sizes = np.bincount(labels[labels >= 0])  # decreasing: the clusters come by size
+        candidate = sizes >= config.eps_worker
+        in_fragment = labels >= int(candidate.sum())
+        if in_fragment.any():
+            gaps = np.full(len(sizes), np.inf)
+            np.minimum.at(gaps, labels[in_fragment], robot_gaps(points[in_fragment], spheres))
+            candidate |= gaps <= config.decoy_guard_m
+        renumbered = np.full(len(sizes) + 1, NOISE, np.int32)  # the last entry: label -1
+        renumbered[:-1][candidate] = np.arange(int(candidate.sum()), dtype=np.int32)
+        return renumbered[labels]
 
     def _temperatures(self, clusters, temperature_c) -> list[HumanCluster]:
         if temperature_c is None or self.thermal_camera is None:

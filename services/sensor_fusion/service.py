@@ -81,6 +81,7 @@ class SensorFusion:
         self._config = PerceptionConfig(
             eps_bs_m=settings.eps_bs_m, voxel_m=settings.voxel_m,
             cluster_tolerance_m=settings.cluster_tolerance_m, eps_worker=settings.eps_worker,
+            eps_fragment=settings.eps_fragment,
             robot_padding_m=settings.robot_padding_m, decoy_guard_m=settings.decoy_guard_m,
             tracking_model=settings.tracking_model,
             tracking_jerk_sigma=settings.tracking_jerk_sigma,

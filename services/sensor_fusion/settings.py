@@ -35,6 +35,13 @@ class SensorFusionSettings(ServiceSettings):
     eps_worker: int = Field(
         40, ge=1, description="Clusters with more points than this are person candidates."
     )
+    eps_fragment: int = Field(
+        8,
+        ge=1,
+        description="Smaller clusters of at least this many points (a hand seen on its own, "
+        "its arm hidden: about 36) count within --decoy-guard-m of the robot; at "
+        "--eps-worker or above, none does.",
+    )
     robot_padding_m: float = Field(
         0.04, ge=0, description="Padding of the robot's link spheres in the self-filter (m)."
     )

@@ -286,3 +286,48 @@ def test_the_closest_temperature_is_of_the_point_itself(setup):
     result = without.process(frames.depth_mm, np.column_stack([centres, radii]), links, 10.0,
                              frames.temperature_c["thermal"])  # fmt: skip
     assert result.closest is not None and result.closest_temperature_c is None  # unverifiable
+
+
+def _patch_facing(frame, camera, point, width_m, height_m):
+    """`frame` with a flat patch (width x height) facing the camera at a cell point: what
+    one camera sees of a hand whose arm it cannot see (no other camera sees any of it)."""
+    in_camera = np.linalg.inv(camera.pose_cell_from_camera) @ np.append(point, 1.0)
+    k = camera.intrinsics
+    z = in_camera[2]
+    u, v = k.cx + k.fx * in_camera[0] / z, k.cy + k.fy * in_camera[1] / z
+    half_u, half_v = width_m * k.fx / z / 2, height_m * k.fy / z / 2
+    painted = frame.copy()
+    painted[round(v - half_v) : round(v + half_v), round(u - half_u) : round(u + half_u)] = (
+        round(z * 1000)
+    )
+    return painted
+
+
+@pytest.mark.parametrize(
+    ("gap_m", "size_m", "eps_fragment", "found"),
+    [
+        (0.2, (0.05, 0.12), 8, True),  # part of a hand, alone, beside the robot
+        (1.0, (0.05, 0.12), 8, False),  # the same 1 m away: not a person candidate
+        (0.2, (0.03, 0.03), 8, False),  # two or so voxels: what the self-filter leaves
+        (0.2, (0.05, 0.12), 40, False),  # fragments off: too small to be anyone
+    ],
+)
+def test_a_hand_seen_alone_counts_only_beside_the_robot(setup, gap_m, size_m, eps_fragment,
+                                                          found):  # fmt: skip
+    cameras, thermal, geometry, spheres, links = setup
+    pipeline = PerceptionPipeline(PerceptionConfig(eps_fragment=eps_fragment), cameras, thermal)
+    camera = cameras["kinect"]
+    eye = camera.pose_cell_from_camera[:3, 3]
+    sphere = spheres[np.argmin(np.linalg.norm(spheres[:, :3] - eye, axis=1) - spheres[:, 3])]
+    towards_eye = (eye - sphere[:3]) / np.linalg.norm(eye - sphere[:3])
+    hand = sphere[:3] + towards_eye * (sphere[3] + gap_m)
+    frames = Workcell(None, seed=12).step(0.0, geometry)
+    depth = dict(frames.depth_mm, kinect=_patch_facing(frames.depth_mm["kinect"], camera, hand,
+                                                         *size_m))  # fmt: skip
+    result = pipeline.process(depth, spheres, links, 0.0)
+    if not found:
+        assert result.closest is None and result.clusters == ()
+        return
+    assert result.closest.distance_m == pytest.approx(gap_m, abs=0.03)
+    (fragment,) = result.clusters
+    assert 8 <= len(fragment.points) < PerceptionConfig().eps_worker, len(fragment.points)
