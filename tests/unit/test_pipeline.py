@@ -297,9 +297,8 @@ def _patch_facing(frame, camera, point, width_m, height_m):
     u, v = k.cx + k.fx * in_camera[0] / z, k.cy + k.fy * in_camera[1] / z
     half_u, half_v = width_m * k.fx / z / 2, height_m * k.fy / z / 2
     painted = frame.copy()
-    painted[round(v - half_v) : round(v + half_v), round(u - half_u) : round(u + half_u)] = (
-        round(z * 1000)
-    )
+    rows = slice(round(v - half_v), round(v + half_v))
+    painted[rows, round(u - half_u) : round(u + half_u)] = round(z * 1000)
     return painted
 
 
