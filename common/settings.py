@@ -66,9 +66,12 @@ CommaVector3 = Annotated[tuple[float, float, float], NoDecode, BeforeValidator(_
 class ServiceSettings(BaseSettings):
     """What every service and the router share: the cell, the bus and the logs."""
 
+    # No setting takes inf or NaN: each would silently switch off the check it sets (a
+    # voxel of inf merges the whole cell into one voxel, a timeout of inf never fires).
     model_config = SettingsConfigDict(
-        env_prefix=ENV_PREFIX, extra="forbid", frozen=True, validate_default=True
-    )
+        env_prefix=ENV_PREFIX, extra="forbid", frozen=True, validate_default=True,
+        allow_inf_nan=False,
+    )  # fmt: skip
 
     cell: str = Field(
         "cell1",
@@ -149,11 +152,15 @@ class _ConfigFileSource(PydanticBaseSettingsSource):
 
 def _read_config_file(path: Path) -> dict[str, Any]:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SettingsError(f"cannot read config file {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise SettingsError(f"config file {path} is not UTF-8 text: {exc.reason}") from None
     try:
         values = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except RecursionError:
+        raise SettingsError(f"config file {path} nests too deeply") from None
     except (ValueError, yaml.YAMLError) as exc:
         raise SettingsError(f"config file {path} is not valid YAML/JSON: {exc}") from None
     if values is None:

@@ -21,6 +21,7 @@ features look 0.6 s back, about as long as a reach.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import asdict, dataclass
 
@@ -130,19 +131,27 @@ class FeatureHistory:
 
     def __init__(self, config: FeatureConfig) -> None:
         self.config = config
-        self._frames: deque[tuple[float, NDArray[np.int8]]] = deque()
+        # Bounded: stamps that advance far slower than the frames come (a counter, a clock
+        # in the wrong unit) would otherwise keep every frame.
+        held = 4 * (config.history_frames + math.ceil(LAG_TOLERANCE_PERIODS))
+        self._frames: deque[tuple[float, NDArray[np.int8]]] = deque(maxlen=held)
         self._lags = needed_lags(config)
         self.gaps = 0  # streams broken by a long gap or a stamp going backwards
+        self.duplicates = 0  # frames of a capture already taken (another replica's)
 
     def reset(self) -> None:
         self._frames.clear()
 
     def push(self, stamp_s: float, frame_occupancy: NDArray[np.int8]) -> NDArray[np.int8] | None:
-        """Add f(t) at `stamp_s`; F(t) when every frame it needs is there, else None."""
+        """Add f(t) at `stamp_s`; F(t) when every frame it needs is there, else None (and
+        for a frame of the capture before, which is dropped: another replica's)."""
         period = self.config.frame_period_s
         if self._frames:
             step = stamp_s - self._frames[-1][0]
-            if step <= 0 or step > self.config.max_gap_periods * period:
+            if step == 0:
+                self.duplicates += 1
+                return None
+            if step < 0 or step > self.config.max_gap_periods * period:
                 self.gaps += 1
                 self.reset()
         self._frames.append((stamp_s, frame_occupancy))

@@ -66,6 +66,12 @@ class Predictor:
             self._model_problem = f"unusable model: {error}: publishing no predictions"
             log.error("%s", self._model_problem)
             return None
+        except Exception as error:  # a file no check foresaw must not stop the service
+            self._model_problem = (
+                f"unusable model: {type(error).__name__}: {error}: publishing no predictions"
+            )
+            log.error("%s", self._model_problem, exc_info=True)
+            return None
         log.info(
             "model %s: labels %s, %d trees", settings.model, model.labels, model.forest.n_trees
         )
@@ -123,6 +129,9 @@ class Predictor:
             "region": None if last is None else last.region,
             "region_closest_to_robot": None if last is None else last.region_closest_to_robot,
             "history_gaps": None if self._predictor is None else self._predictor.history.gaps,
+            "history_duplicates": (
+                None if self._predictor is None else self._predictor.history.duplicates
+            ),
             "forest_ms": None if last is None else last.stage_ms.get("forest"),
         }
 

@@ -47,7 +47,12 @@ class PredictorSettings(ServiceSettings):
         "set; the one closest to the robot is published as region_closest_to_robot.",
     )
     robot_state_timeout_s: float = Field(
-        0.5, gt=0, description="An older robot state is not used to rank regions (s)."
+        0.1,
+        gt=0,
+        le=0.5,
+        description="An older robot state is not used to rank regions (s): the robot moves "
+        "up to 0.1 m in 0.1 s, and the region ranked nearest to where it was may not be the "
+        "nearest to where it is.",
     )
 
     @model_validator(mode="after")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from common.settings import ServiceSettings
 from services.sensor_fusion.pipeline import MESSAGE_VOXEL_M
@@ -27,13 +27,21 @@ class SensorFusionSettings(ServiceSettings):
     background_frames: int = Field(
         20, ge=3, description="Frames of the empty cell a new background model is fitted on."
     )
-    eps_bs_m: float = Field(0.03, gt=0, description="Background subtraction margin eps_bs (m).")
-    voxel_m: float = Field(0.02, gt=0, description="Voxel size of the merged cloud (m).")
+    # Upper bounds: beyond them a person is no longer told from the background, merged into
+    # one voxel with their surroundings, or too small a cluster to count.
+    eps_bs_m: float = Field(
+        0.03, gt=0, le=0.2, description="Background subtraction margin eps_bs (m)."
+    )
+    voxel_m: float = Field(0.02, gt=0, le=0.1, description="Voxel size of the merged cloud (m).")
     cluster_tolerance_m: float = Field(
-        0.06, gt=0, description="Euclidean clustering tolerance (connected voxels) (m)."
+        0.06, gt=0, le=0.3, description="Euclidean clustering tolerance (connected voxels) (m)."
     )
     eps_worker: int = Field(
-        40, ge=1, description="Clusters with more points than this are person candidates."
+        40,
+        ge=1,
+        le=400,
+        description="Clusters with more points than this are person candidates (a person in "
+        "full view is thousands of 2 cm voxels).",
     )
     eps_fragment: int = Field(
         8,
@@ -43,7 +51,10 @@ class SensorFusionSettings(ServiceSettings):
         "--eps-worker or above, none does.",
     )
     robot_padding_m: float = Field(
-        0.04, ge=0, description="Padding of the robot's link spheres in the self-filter (m)."
+        0.04,
+        ge=0,
+        le=0.2,
+        description="Padding of the robot's link spheres in the self-filter (m).",
     )
     decoy_guard_m: float = Field(
         0.4,
@@ -92,6 +103,16 @@ class SensorFusionSettings(ServiceSettings):
         description="Check at most one frame set per interval (s): verdicts last 2 s, and on a "
         "small machine the detector would otherwise compete with the safety path.",
     )
+
+    @model_validator(mode="after")
+    def _voxels_connect(self) -> SensorFusionSettings:
+        # Below one voxel no two voxels connect: every cluster would be a single voxel.
+        if self.cluster_tolerance_m < self.voxel_m:
+            raise ValueError(
+                f"cluster_tolerance_m ({self.cluster_tolerance_m}) must be at least voxel_m "
+                f"({self.voxel_m})"
+            )
+        return self
 
     @field_validator("detector_weights")
     @classmethod

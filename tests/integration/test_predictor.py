@@ -4,6 +4,7 @@ with a small model trained here on synthetic reaches; and without a usable model
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 from pathlib import Path
 
@@ -144,4 +145,17 @@ def test_a_model_of_other_features_is_refused(isolated_session, model_path, tmp_
     with predictor_node(isolated_session, path) as (runtime, _, predictions):
         notes = runtime.status().notes
     assert "unusable model" in notes[0] and "kappa0: model 4 != running 6" in notes[0]
+    assert predictions == []
+
+
+def test_a_model_no_check_foresaw_is_unusable_not_fatal(isolated_session, model_path, tmp_path):
+    """A header of the right version whose regions are a list: the service says so and runs."""
+    with np.load(model_path) as stored:
+        arrays = {name: stored[name] for name in stored.files}
+    header = json.loads(str(arrays.pop("header")))
+    path = tmp_path / "regions_as_list.npz"
+    np.savez(path, header=np.array(json.dumps({**header, "regions": []})), **arrays)
+    with predictor_node(isolated_session, path) as (runtime, _, predictions):
+        notes = runtime.status().notes
+    assert notes[0].startswith("unusable model: AttributeError"), notes
     assert predictions == []

@@ -93,6 +93,25 @@ def test_a_dropped_frame_is_stood_in_for_by_its_neighbour():
     assert history.push(0.91, frames[7]) is not None
 
 
+def test_a_second_frame_of_a_capture_is_dropped_not_a_break():
+    """Two sensor fusion replicas send every capture twice: the history goes on."""
+    history = FeatureHistory(SMALL)
+    frame = np.ones(8, np.int8)
+    results = []
+    for i in range(4):
+        results.append(history.push(0.1 * i, frame))
+        assert history.push(0.1 * i, frame) is None
+    assert results[3] is not None
+    assert (history.gaps, history.duplicates) == (0, 4)
+
+
+def test_stamps_that_barely_advance_hold_a_bounded_history():
+    history = FeatureHistory(SMALL)
+    for i in range(10_000):
+        history.push(1e-9 * (i + 1), np.ones(8, np.int8))
+    assert len(history._frames) <= 4 * (SMALL.history_frames + 1)
+
+
 def test_no_frame_near_enough_means_no_features():
     history = FeatureHistory(SMALL)
     for t in (0.0, 0.1, 0.2, 0.3):

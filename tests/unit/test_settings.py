@@ -69,6 +69,38 @@ def test_bad_config_files_exit_2(tmp_path, capsys):
         assert message in capsys.readouterr().err
     with pytest.raises(SystemExit):
         load_settings(Demo, ["--config", str(tmp_path / "missing.yaml")], "p", "d")
+    for data, message in ((b"rate_hz: \xff\n", "not UTF-8"),
+                          (b"[" * 10_000 + b"]" * 10_000, "nests too deeply")):  # fmt: skip
+        path = tmp_path / "bad.yaml"
+        path.write_bytes(data)
+        with pytest.raises(SystemExit) as exit_info:
+            load_settings(Demo, ["--config", str(path)], "p", "d")
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["inf", "nan"])
+def test_no_setting_takes_inf_or_nan(value, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        load_settings(Demo, ["--rate-hz", value], "p", "d")
+    assert exit_info.value.code == 2
+    assert "finite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        {"voxel_m": 0.5},  # a person merged with all around them
+        {"eps_worker": 100_000},  # nobody a big enough cluster
+        {"cluster_tolerance_m": 1e-9},  # no two voxels connect
+        {"robot_padding_m": 1.0},  # the self-filter erasing whoever is beside the robot
+    ],
+)
+def test_no_sensor_fusion_setting_hides_a_person(values):
+    from services.sensor_fusion.settings import SensorFusionSettings
+
+    with pytest.raises(ValidationError):
+        SensorFusionSettings(**values)
 
 
 def test_instance_default_is_a_valid_unique_chunk():
