@@ -40,7 +40,7 @@ def build(seed: int):
     geometry = RobotGeometry(spheres, model.link_transforms(q)[1:, :3, 3])
     empty = Workcell(None, seed=seed)
     frames = [empty.step(i / 30, geometry) for i in range(20)]
-    cameras = depth_cameras(empty.rig, frames)
+    cameras = depth_cameras(empty.rig, frames, geometry)
     thermal = pinhole(next(spec for spec in empty.rig if spec.kind == "thermal"))
     return cameras, thermal, geometry, spheres, links
 

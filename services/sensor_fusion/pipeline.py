@@ -18,7 +18,7 @@ the `VerdictBook`; a cluster without a recent verdict counts as a person.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +52,22 @@ def thin_points(points: NDArray, voxel_m: float) -> NDArray[np.intp]:
 MESSAGE_VOXEL_M = 0.04  # the default voxel of the cluster points sensor fusion publishes
 
 
+def robot_pixels(
+    depth_mm: NDArray[np.uint16],
+    intrinsics: CameraIntrinsics,
+    pose_cell_from_camera: NDArray[np.float64],
+    spheres: NDArray[np.float64],
+    padding_m: float,
+) -> NDArray[np.bool_]:
+    """The pixels (H, W) whose reading lies on the robot: within its padded link spheres."""
+    shown = depth_mm != 0
+    points = pixels_to_cell_points(depth_mm, shown, intrinsics, pose_cell_from_camera)
+    on_robot = np.zeros(depth_mm.shape, bool)
+    on_robot.reshape(-1)[np.flatnonzero(shown)] = ~remove_robot_points(points, spheres,
+                                                                       padding_m)  # fmt: skip
+    return on_robot
+
+
 def person_points(clusters, voxel_m: float = MESSAGE_VOXEL_M) -> NDArray:
     """The points of every cluster not ruled out as a person, thinned to one per voxel as
     sensor fusion publishes them: what the reach predictor takes as the worker."""
@@ -75,6 +91,9 @@ class PerceptionConfig:
     # the detector showed not a person: about the static part of S (B + C + Z_S + Z_R), where
     # an arm merged into a decoy's cluster must not be ignored.
     decoy_guard_m: float = 0.4
+    # The background the robot hid at the fit is learned only this far from anyone seen: a
+    # hand behind where it stood is within an arm's reach of the rest of the person.
+    learn_clearance_m: float = 1.0
     # The closest point's Kalman filter (tracking.py): constant acceleration lags a recorded
     # reach about half as much as constant velocity (benchmarks/bench_tracking_lag.py).
     tracking_model: MotionModel = "constant_acceleration"
@@ -116,6 +135,7 @@ class Perception:
     tracked: TrackedPoint | None
     stage_ms: dict[str, float] = field(default_factory=dict)
     foreground_points: int = 0
+    background_learned_px: int = 0  # hidden pixels whose background this frame set showed
 
 
 class _Stopwatch:
@@ -129,6 +149,25 @@ class _Stopwatch:
         self._last = now
 
 
+class _UncoveredReadings:
+    """Readings of one camera's hidden pixels, gathered while the robot is off them and
+    nobody is near, until each pixel has enough to learn its background from."""
+
+    needed = 3  # a median of three: a single reading's noise would read as foreground
+
+    def __init__(self, pixels: int) -> None:
+        self._count = np.zeros(pixels, np.uint8)
+        self._readings = np.zeros((self.needed, pixels), np.uint16)
+
+    def add(self, pixels: NDArray[np.intp], readings: NDArray[np.uint16]):
+        """Add a reading of each pixel; the pixels that now have enough, with theirs (K, P)."""
+        self._readings[self._count[pixels], pixels] = readings
+        self._count[pixels] += 1
+        ready = pixels[self._count[pixels] >= self.needed]
+        self._count[ready] = 0
+        return ready, self._readings[:, ready]
+
+
 class PerceptionPipeline:
     def __init__(
         self,
@@ -140,7 +179,7 @@ class PerceptionPipeline:
         thermal_viewpoint: str | None = None,
     ) -> None:
         self.config = config
-        self.cameras = cameras
+        self.cameras = dict(cameras)  # its own: learning a background replaces a camera
         self.thermal_camera = thermal_camera
         # The depth camera beside the thermal camera: the closest point's temperature counts
         # only where it sees that point itself (else the reading is of what hides it).
@@ -151,10 +190,17 @@ class PerceptionPipeline:
             motion_model=config.tracking_model, jerk_sigma=config.tracking_jerk_sigma,
             accel_sigma=config.tracking_accel_sigma,
         )  # fmt: skip
+        # Where the last frame set showed people (their points seen against a known
+        # background), each box grown by an arm's reach: the background the robot hid at the
+        # fit is learned only outside them (a hand behind where the robot stood must not be
+        # learned as background). None before any frame set.
+        self._people_boxes: list[tuple[NDArray, NDArray]] | None = None
+        self._uncovered: dict[str, _UncoveredReadings] = {}
 
     def add_camera(self, camera: DepthCamera) -> None:
         """Take a camera's frames in from the next frame set on (one that came up late)."""
         self.cameras[camera.camera_id] = camera
+        self._uncovered.pop(camera.camera_id, None)
 
     def process(
         self,
@@ -165,8 +211,12 @@ class PerceptionPipeline:
         temperature_c: NDArray[np.float32] | None = None,
     ) -> Perception:
         watch = _Stopwatch()
-        points = self._foreground_points(depth_mm, watch)
+        points, uncovered, pixels = self._foreground_points(depth_mm, watch)
+        learned = self._learn_uncovered(depth_mm, points, uncovered, pixels, spheres)
         count = len(points)
+        # The voxels of the points where the robot stood at the fit: no evidence of people,
+        # since what is there is not known yet.
+        unknown_voxels = self._voxels(points[uncovered]) if uncovered.any() else None
         points = voxel_downsample(points, self.config.voxel_m) if count else points
         watch.lap("downsample")
         if len(points):
@@ -184,10 +234,62 @@ class PerceptionPipeline:
         else:
             self._tracker.reset()
         watch.lap("kalman")
+        self._people_boxes = self._people_extent(temps, unknown_voxels)
         return Perception(
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
-            watch.ms, count,
+            watch.ms, count, learned,
         )  # fmt: skip
+
+    def _learn_uncovered(self, depth_mm: dict, points, uncovered, pixels, spheres) -> int:
+        """Gather readings of the pixels the robot hid at the fit and has moved off (from
+        the next frame set on, those with enough have the background learned), away from the
+        people of the last frame set; how many were learned. Until then what such a pixel
+        shows is foreground: whoever is behind where the robot stood is seen."""
+        if self._people_boxes is None or not uncovered.any():
+            return 0
+        learned, start = 0, 0
+        for camera_id, shown in pixels:
+            mine = slice(start, start + len(shown))
+            start += len(shown)
+            here = uncovered[mine]
+            if not here.any():
+                continue
+            seen = points[mine][here]
+            free = remove_robot_points(seen, spheres, self.config.robot_padding_m)
+            free &= self._clear_of_people(seen)
+            frame, camera = depth_mm[camera_id], self.cameras[camera_id]
+            gathered = self._uncovered.setdefault(camera_id, _UncoveredReadings(frame.size))
+            taken = shown[here][free]
+            ready, readings = gathered.add(taken, frame.reshape(-1)[taken])
+            if len(ready):
+                background = camera.background.learn(ready, readings)
+                self.cameras[camera_id] = replace(camera, background=background)
+                learned += len(ready)
+        return learned
+
+    def _clear_of_people(self, points) -> NDArray[np.bool_]:
+        clear = np.ones(len(points), bool)
+        reach = self.config.learn_clearance_m
+        for low, high in self._people_boxes or ():
+            clear &= ~((points >= low - reach) & (points <= high + reach)).all(axis=1)
+        return clear
+
+    def _people_extent(self, clusters, unknown_voxels) -> list[tuple[NDArray, NDArray]]:
+        """The box of each person candidate's points seen against a known background."""
+        boxes = []
+        for cluster in clusters:
+            if cluster.label == "not_person":
+                continue
+            points = cluster.points
+            if unknown_voxels is not None:
+                points = points[~np.isin(self._voxels(points), unknown_voxels)]
+            if len(points):
+                boxes.append((points.min(axis=0), points.max(axis=0)))
+        return boxes
+
+    def _voxels(self, points) -> NDArray[np.int64]:
+        cells = np.floor(np.asarray(points, np.float64) / self.config.voxel_m).astype(np.int64)
+        return voxel_keys(np.ascontiguousarray(cells.T))
 
     def _closest_temperature(self, owner: HumanCluster, pair: ClosestPair, depth_mm: dict):
         """The thermal reading at the closest point, or None (the FIS then takes skin): none
@@ -200,19 +302,33 @@ class PerceptionPipeline:
             return None
         return reading if sees_point(pair.human_point, frame, camera) else None
 
-    def _foreground_points(self, depth_mm: dict, watch: _Stopwatch) -> NDArray[np.float32]:
-        parts = []
+    def _foreground_points(self, depth_mm: dict, watch: _Stopwatch):
+        """The foreground points; which of them are of a pixel where the robot stood at the
+        fit and has moved off (beyond its surface there: what it uncovered); and each
+        camera's pixels (flat indices) the points are of, in order."""
+        parts, uncovered, pixels = [], [], []
         for camera_id, camera in self.cameras.items():
             frame = depth_mm.get(camera_id)
             if frame is None:
                 continue
-            mask = foreground_mask(frame, camera.background, self.config.eps_bs_m,
+            background = camera.background
+            mask = foreground_mask(frame, background, self.config.eps_bs_m,
                                    noise_k=self.config.noise_k)  # fmt: skip
             parts.append(
                 pixels_to_cell_points(frame, mask, camera.intrinsics, camera.pose_cell_from_camera)
             )
+            if background.hides_any:
+                shown = np.flatnonzero(mask & (frame != 0))  # the order of the points
+                beyond = frame > background.beyond_mm(self.config.eps_bs_m, self.config.noise_k)
+                uncovered.append(beyond.reshape(-1)[shown])
+                pixels.append((camera_id, shown))
+            else:
+                uncovered.append(np.zeros(len(parts[-1]), bool))
+                pixels.append((camera_id, np.zeros(len(parts[-1]), np.intp)))
         watch.lap("foreground")
-        return np.vstack(parts) if parts else np.zeros((0, 3), np.float32)
+        if not parts:
+            return np.zeros((0, 3), np.float32), np.zeros(0, bool), pixels
+        return np.vstack(parts), np.concatenate(uncovered), pixels
 
     def _clusters(self, points, spheres, time_s: float, watch: _Stopwatch) -> list[HumanCluster]:
         if len(points) == 0:

@@ -4,9 +4,10 @@ Consumes depth frames as the cameras publish them (uint16 millimetres, 0 = no re
 camera's intrinsics (`common.messages.CameraInfo` or anything with the same fields) and its
 pose in the cell frame. Produces:
 
-- `BackgroundModel`: per-pixel statistics of an empty cell (robot at its initial pose), fitted
-  from the first N frames and saved to / loaded from an ``.npz`` file so a restarted service
-  does not need an empty cell again;
+- `BackgroundModel`: per-pixel statistics of an empty cell, fitted from the first N frames
+  (where the robot hid the background, its surface stands in for it, `hidden`, until the
+  robot moves off and `learn` takes what it uncovered), and saved to / loaded from an
+  ``.npz`` file so a restarted service does not need an empty cell again;
 - `foreground_mask`: the pixels closer to the camera than the background (F-PREMO eq. 11);
 - `pixels_to_cell_points`: those pixels as (N, 3) float32 points in the cell frame;
 - `voxel_downsample`: one point per occupied voxel.
@@ -31,7 +32,7 @@ from common.camera import CameraIntrinsics
 from services.sensor_fusion import voxel_kernels
 
 FORMAT_NAME = "hrc-background-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the pixels the robot hid (version 1 took the robot for background)
 DEFAULT_EPS_BS_M = 0.03
 DEFAULT_NOISE_K = 4.0
 DEFAULT_MIN_VALID_FRACTION = 0.5
@@ -42,6 +43,8 @@ DEFAULT_HOLE_FILL_PX = 4
 DEFAULT_NOISE_FLOOR_M = (0.0015, 0.0015)
 MAD_TO_SIGMA = 1.4826  # the MAD of a Gaussian is 0.6745 sigma
 UINT16_MAX = np.iinfo(np.uint16).max
+_NOISE_BIN_MM = 250.0  # depth bins of a camera's typical noise (typical_noise_mm)
+_FEW_SAMPLES = 10  # fewer readings of a pixel than this tell too little of its spread
 UNSEEN_STRIDE_PX = 4  # the unseen share on a sparse grid: within a percent, a tenth the cost
 _KEY_BITS = 21  # three signed voxel indices packed into one int64 sort key
 _KEY_HALF = 1 << (_KEY_BITS - 1)
@@ -65,6 +68,11 @@ class BackgroundModel:
     depth-dependent sensor sigma; `valid_fraction`: share of fit frames with a reading.
     Pixels valid in fewer than `min_valid_fraction` of the frames are unreliable: their own
     statistics rest on too few samples, so they borrow their neighbours' (see `reference_mm`).
+    `hidden`: pixels that showed the robot in every fit frame (and those along its outline
+    that had no reading). The robot is no background: a person behind where it stood would
+    be unseen once it left. Its surface stands in for the background there, and a reading
+    beyond it as well as one nearer is foreground (`beyond_mm`): the robot has moved off, and
+    what it uncovered is not known until `learn` takes it.
     """
 
     camera_id: str
@@ -75,12 +83,15 @@ class BackgroundModel:
     neighbourhood_px: int = DEFAULT_NEIGHBOURHOOD_PX
     hole_fill_px: int = DEFAULT_HOLE_FILL_PX
     max_range_mm: int = UINT16_MAX
+    hidden: BoolArray | None = None
     reference_mm: F32 = field(init=False, repr=False)
     reference_noise_mm: F32 = field(init=False, repr=False)
+    hides_any: bool = field(init=False, repr=False)  # any pixel hidden
     _limits: dict[tuple[float, float], U16] = field(init=False, default_factory=dict, repr=False)
     _far_limits: dict[tuple[float, float], tuple[U16, BoolArray]] = field(
         init=False, default_factory=dict, repr=False
     )
+    _beyond: dict[tuple[float, float], U16] = field(init=False, default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("median_mm", "noise_mm", "valid_fraction"):
@@ -91,9 +102,15 @@ class BackgroundModel:
         shapes = {self.median_mm.shape, self.noise_mm.shape, self.valid_fraction.shape}
         if len(shapes) != 1 or self.median_mm.ndim != 2:
             raise ValueError(f"BackgroundModel {self.camera_id}: arrays must share one 2-D shape")
+        hidden = np.zeros(self.shape, bool) if self.hidden is None else np.array(self.hidden, bool)
+        if hidden.shape != self.shape:
+            raise ValueError(f"BackgroundModel {self.camera_id}: hidden must be {self.shape}")
+        hidden.setflags(write=False)
+        self.hidden = hidden
         self.reference_mm, self.reference_noise_mm = _reference(
             self.median_mm, self.noise_mm, self.reliable, self.neighbourhood_px, self.hole_fill_px
         )
+        self.hides_any = bool(hidden.any())
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -114,10 +131,20 @@ class BackgroundModel:
         hole_fill_px: int = DEFAULT_HOLE_FILL_PX,
         noise_floor_m: tuple[float, float] = DEFAULT_NOISE_FLOOR_M,
         max_range_m: float | None = None,
+        robot_pixels: ArrayLike | None = None,
     ) -> BackgroundModel:
-        """Fit from depth frames (N, H, W) or a sequence of (H, W) uint16 mm of an empty cell."""
+        """Fit from depth frames (N, H, W) or a sequence of (H, W) uint16 mm of an empty cell;
+        `robot_pixels` (N, H, W) marks each frame's pixels that show the robot, left out."""
         stack = _as_frame_stack(frames)
-        valid = stack > 0
+        showing = stack > 0
+        robot = np.zeros(stack.shape, bool) if robot_pixels is None else np.asarray(robot_pixels)
+        if robot.shape != stack.shape:
+            raise ValueError(f"BackgroundModel.fit: robot_pixels {robot.shape} for frames "
+                             f"{stack.shape}")  # fmt: skip
+        free = showing & ~robot
+        seen_free = free.any(axis=0)
+        # Where the robot hid the background in every frame, its own surface stands in.
+        valid = np.where(seen_free, free, showing)
         readings = np.where(valid, stack.astype(np.float32), np.float32(np.nan))
         with warnings.catch_warnings():
             # Never-valid pixels are expected (holes, out of range): NaN is their answer.
@@ -126,11 +153,72 @@ class BackgroundModel:
             mad = np.nanmedian(np.abs(readings - median), axis=0).astype(np.float32)
         floor = _noise_floor_mm(median, noise_floor_m)
         noise = np.fmax(np.nan_to_num(mad * MAD_TO_SIGMA, nan=0.0), floor).astype(np.float32)
+        # A pixel the robot hid in most frames has too few readings to tell its spread.
+        samples = valid.sum(axis=0)
+        few = (samples > 0) & (samples < _FEW_SAMPLES)
+        if few.any():
+            known = samples >= _FEW_SAMPLES
+            typical = _typical_noise_mm(median[known], noise[known], median[few])
+            noise[few] = np.fmax(noise[few], typical)
         max_range_mm = UINT16_MAX if max_range_m is None else round(max_range_m * 1000.0)
+        hidden = (showing & robot).any(axis=0) & ~seen_free
+        # The pixels along the robot's outline that had no reading (its edges scatter the
+        # light) are as unknown: the hole filling gives them the robot's depth.
+        silent = ~showing.any(axis=0)
+        near = _max_filter(hidden.astype(np.float32), max(hole_fill_px, neighbourhood_px))
+        hidden |= silent & (near > 0)
         return cls(
             camera_id, median, noise, valid.mean(axis=0, dtype=np.float32),
             min_valid_fraction, neighbourhood_px, hole_fill_px, min(max_range_mm, UINT16_MAX),
+            hidden,
         )  # fmt: skip
+
+    def learn(self, pixels: ArrayLike, readings_mm: ArrayLike) -> BackgroundModel:
+        """This model with hidden pixels (flat indices, P) given their background from
+        readings (K, P) of each, taken with the robot moved off it and nobody near."""
+        flat = np.asarray(pixels, dtype=np.int64).reshape(-1)
+        if not self.hidden.reshape(-1)[flat].all():
+            raise ValueError("BackgroundModel.learn: only a hidden pixel's background is learned")
+        readings = np.asarray(readings_mm, dtype=np.float32)
+        if readings.ndim != 2 or readings.shape[1] != len(flat) or not (readings > 0).all():
+            raise ValueError("BackgroundModel.learn: readings (K, P), each > 0 mm")
+        depth = np.median(readings, axis=0)
+        spread = np.median(np.abs(readings - depth), axis=0) * MAD_TO_SIGMA
+        median, noise = self.median_mm.copy(), self.noise_mm.copy()
+        valid, hidden = self.valid_fraction.copy(), self.hidden.copy()
+        median.reshape(-1)[flat] = depth
+        # A few readings tell little of a pixel's spread: never less than the fit's at that
+        # depth (a stereo camera's grows with the square of the depth).
+        noise.reshape(-1)[flat] = np.fmax(spread, self.typical_noise_mm(depth))
+        valid.reshape(-1)[flat] = 1.0
+        hidden.reshape(-1)[flat] = False
+        return BackgroundModel(
+            self.camera_id, median, noise, valid, self.min_valid_fraction,
+            self.neighbourhood_px, self.hole_fill_px, self.max_range_mm, hidden,
+        )  # fmt: skip
+
+    def typical_noise_mm(self, depth_mm: ArrayLike) -> F32:
+        """The median noise of the reliable pixels of about each depth (250 mm bins)."""
+        known = self.reliable & np.isfinite(self.median_mm) & ~self.hidden
+        return _typical_noise_mm(self.median_mm[known], self.noise_mm[known], depth_mm)
+
+    def beyond_mm(self, eps_bs_m: float, noise_k: float) -> U16:
+        """Per-pixel depth (mm) beyond which a reading is foreground too: at the hidden
+        pixels, the robot's surface of the fit plus the margin; elsewhere none."""
+        key = (float(eps_bs_m), float(noise_k))
+        beyond = self._beyond.get(key)
+        if beyond is None:
+            margin = np.fmax(np.float32(eps_bs_m * 1000.0), np.float32(noise_k) *
+                             self.reference_noise_mm)  # fmt: skip
+            # The furthest surface within a pixel or so: along the robot's outline (its base,
+            # which never moves) the edge wanders by a pixel, and shows what is beside it.
+            far = np.where(np.isfinite(self.reference_mm), self.reference_mm + margin, 0.0)
+            far = _max_filter(far.astype(np.float32), self.neighbourhood_px)
+            beyond = np.where(self.hidden, np.clip(np.ceil(far), 0, UINT16_MAX), UINT16_MAX)
+            beyond = beyond.astype(np.uint16)
+            beyond.setflags(write=False)
+            self._beyond[key] = beyond
+        return beyond
 
     def limit_mm(self, eps_bs_m: float, noise_k: float) -> U16:
         """Per-pixel depth (mm) below which a reading is foreground, cached per threshold."""
@@ -150,7 +238,9 @@ class BackgroundModel:
             grid = (slice(None, None, UNSEEN_STRIDE_PX),) * 2
             median, noise = self.median_mm[grid], self.noise_mm[grid]
             margin = np.fmax(np.float32(eps_bs_m * 1000.0), np.float32(noise_k) * noise)
-            seen = self.reliable[grid] & np.isfinite(median)
+            # Where the robot stood at the fit, a reading beyond is the robot gone, not a
+            # camera gone blind.
+            seen = self.reliable[grid] & np.isfinite(median) & ~self.hidden[grid]
             far = np.clip(np.nan_to_num(np.ceil(median + margin), nan=UINT16_MAX), 0, UINT16_MAX)
             cached = (far.astype(np.uint16), seen)
             self._far_limits[key] = cached
@@ -172,7 +262,7 @@ class BackgroundModel:
         with open(partial, "wb") as out:
             np.savez_compressed(
                 out, header=np.array(json.dumps(header)), median_mm=self.median_mm,
-                noise_mm=self.noise_mm, valid_fraction=self.valid_fraction,
+                noise_mm=self.noise_mm, valid_fraction=self.valid_fraction, hidden=self.hidden,
             )  # fmt: skip
         os.replace(partial, path)
 
@@ -187,8 +277,12 @@ class BackgroundModel:
         """Read a saved model; ValueError when it is not one, or is for another camera/shape."""
         with np.load(path, allow_pickle=False) as data:
             header = _read_header(data, path)
+            _check_header(header, path, camera_id, shape)
+            missing = [k for k in (*_ARRAYS, "hidden") if k not in data.files]
+            if missing:
+                raise ValueError(f"background file {path}: incomplete (missing {missing})")
             arrays = {k: data[k].astype(np.float32) for k in _ARRAYS}
-        _check_header(header, path, camera_id, shape)
+            hidden = data["hidden"].astype(bool)
         try:
             camera = str(header["camera"])
             settings = (
@@ -199,7 +293,7 @@ class BackgroundModel:
             raise ValueError(f"background file {path}: incomplete header ({error!r})") from error
         model = cls(
             camera, arrays["median_mm"], arrays["noise_mm"],
-            arrays["valid_fraction"], *settings,
+            arrays["valid_fraction"], *settings, hidden,
         )  # fmt: skip
         if model.shape != tuple(header["shape"]):
             raise ValueError(f"background file {path}: arrays do not match the header's shape")
@@ -218,6 +312,21 @@ def _as_frame_stack(frames: ArrayLike) -> U16:
     if stack.dtype != np.uint16:
         raise ValueError(f"BackgroundModel.fit: depth must be uint16 mm, got {stack.dtype}")
     return stack
+
+
+def _typical_noise_mm(known_mm: F32, known_noise_mm: F32, depth_mm: ArrayLike) -> F32:
+    """The median of the known pixels' noise at about each depth, never under the floor."""
+    depth = np.asarray(depth_mm, dtype=np.float32)
+    floor = _noise_floor_mm(depth, DEFAULT_NOISE_FLOOR_M)
+    if len(known_mm) == 0:
+        return floor
+    bins = (known_mm // _NOISE_BIN_MM).astype(np.int64)
+    order = np.argsort(bins, kind="stable")
+    bins, noise = bins[order], known_noise_mm[order]
+    edges = np.flatnonzero(np.diff(bins)) + 1
+    centres = (bins[np.r_[0, edges]] + 0.5) * _NOISE_BIN_MM
+    typical = [float(np.median(part)) for part in np.split(noise, edges)]
+    return np.fmax(np.interp(depth, centres, typical), floor).astype(np.float32)
 
 
 def _noise_floor_mm(depth_mm: F32, noise_floor_m: tuple[float, float]) -> F32:
@@ -280,9 +389,8 @@ def _limit_mm(
 
 
 def _read_header(data: np.lib.npyio.NpzFile, path: str | Path) -> dict:
-    missing = [k for k in ("header", *_ARRAYS) if k not in data.files]
-    if missing:
-        raise ValueError(f"background file {path}: not a background model (missing {missing})")
+    if "header" not in data.files:
+        raise ValueError(f"background file {path}: not a background model (no header)")
     try:
         header = json.loads(str(data["header"]))
     except json.JSONDecodeError as error:
@@ -323,7 +431,8 @@ def foreground_mask(
     *,
     noise_k: float = DEFAULT_NOISE_K,
 ) -> BoolArray:
-    """F-PREMO eq. 11: valid pixels closer than the background by max(eps_bs, k * sigma).
+    """F-PREMO eq. 11: valid pixels closer than the background by max(eps_bs, k * sigma);
+    at the pixels the robot hid at the fit, also those beyond it by as much (`beyond_mm`).
 
     A reading of 0 (no reading) is never foreground. Where the background has no depth at all
     (never valid in or around the pixel during the fit, e.g. beyond range or a black surface),
@@ -332,6 +441,8 @@ def foreground_mask(
     """
     depth = _frame_of(depth_mm, background, "foreground_mask")
     mask = depth < background.limit_mm(eps_bs_m, noise_k)
+    if background.hides_any:
+        mask |= depth > background.beyond_mm(eps_bs_m, noise_k)
     mask &= depth != 0
     return mask
 

@@ -48,6 +48,7 @@ from services.sensor_fusion.pipeline import (
     Perception,
     PerceptionConfig,
     PerceptionPipeline,
+    robot_pixels,
     thin_points,
 )
 from services.sensor_fusion.segmentation import BackgroundModel, unseen_background_fraction
@@ -57,6 +58,7 @@ from services.sensor_fusion.validation import VerdictBook
 
 log = logging.getLogger(__name__)
 SERVICE = "sensor_fusion"
+SAVE_LEARNED_S = 10.0  # a background learned as the robot moves is saved at most this often
 # A robot state farther than this from the frames is too far off (the safety FIS's own
 # robot-state timeout): the robot's spheres would be where it was, not where it is.
 MAX_ROBOT_STATE_GAP_S = 0.05
@@ -96,6 +98,7 @@ class SensorFusion:
         self._capture: dict[str, list[np.ndarray]] = {}
         self._deferred: dict[str, str] = {}  # camera -> why its background waits
         self._backgrounds: dict[str, BackgroundModel] = {}
+        self._saved_at: dict[str, float] = {}  # monotonic time of each camera's last save
         self._pipeline: PerceptionPipeline | None = None
         self._last_set_ns = -1
         self._info_asked_at = -math.inf
@@ -296,7 +299,7 @@ class SensorFusion:
         if checked and self._wait_for_empty_cell(frames, missing):
             return False
         for camera in missing:
-            self._capture_background(camera, frames[camera].depth_mm)
+            self._capture_background(camera, frames[camera])
         self._take_in_backgrounds()
         # A set the check ran the pipeline on is not run again (its tracker would see dt = 0).
         pipeline = self._pipeline
@@ -359,27 +362,68 @@ class SensorFusion:
         log.info("background of %s loaded from %s", camera, path)
         return True
 
-    def _capture_background(self, camera: str, depth_mm: np.ndarray) -> None:
+    def _capture_background(self, camera: str, frame: DepthFrame) -> None:
+        """Gather the camera's frames with the pixels the robot fills in each (left out of
+        the fit: the robot is no background), and fit once there are enough."""
+        on_robot = self._robot_pixels(camera, frame)
+        if on_robot is None:
+            self._runtime.counters.add("background_frames_without_robot_state")
+            self._throttled.warning("capture_robot", "background of %s: no robot state near "
+                                    "the frame, which is not captured", camera)  # fmt: skip
+            return
         captured = self._capture.setdefault(camera, [])
-        if captured and captured[0].shape != depth_mm.shape:
+        depth_mm = frame.depth_mm
+        if captured and captured[0][0].shape != depth_mm.shape:
             log.warning("frames of %s changed shape from %s to %s: capturing its background "
-                        "again", camera, captured[0].shape, depth_mm.shape)  # fmt: skip
+                        "again", camera, captured[0][0].shape, depth_mm.shape)  # fmt: skip
             captured.clear()
-        captured.append(np.array(depth_mm))
+        captured.append((np.array(depth_mm), on_robot))
         if len(captured) < self._settings.background_frames:
             return
-        self._backgrounds[camera] = BackgroundModel.fit(captured, camera)
+        depths, robots = zip(*captured, strict=True)
+        self._backgrounds[camera] = BackgroundModel.fit(depths, camera, robot_pixels=robots)
         del self._capture[camera]
+        hidden = int(self._backgrounds[camera].hidden.sum())
+        log.info("background of %s fitted on %d frames; the robot hid %d pixels of it, "
+                 "learned as it moves off them", camera, len(captured), hidden)  # fmt: skip
+        self._save_background(camera)
+
+    def _keep_learned(self, pixels: int) -> None:
+        """Take in the background the pipeline learned where the robot stood at the fit, and
+        save it now and then (a restart then need not learn it again)."""
+        self._runtime.counters.add("background_pixels_learned", pixels)
+        for camera, depth_camera in self._pipeline.cameras.items():
+            learned = depth_camera.background
+            if learned is self._backgrounds.get(camera):
+                continue
+            self._backgrounds[camera] = learned
+            due = time.monotonic() - self._saved_at.get(camera, -math.inf) >= SAVE_LEARNED_S
+            if due or not learned.hides_any:
+                self._save_background(camera)
+
+    def _robot_pixels(self, camera: str, frame: DepthFrame) -> np.ndarray | None:
+        """The frame's pixels on the robot as it was at the frame; None without a robot
+        state near it."""
+        state = self._robot_state_near(frame.source_stamp_ns)
+        if state is None:
+            return None
+        _, spheres = self._robot_at(state, frame.source_stamp_ns)
+        info = self._infos[camera]
+        return robot_pixels(frame.depth_mm, CameraIntrinsics.from_camera_info(info),
+                            np.asarray(info.pose_cell_from_camera), spheres,
+                            self._config.robot_padding_m)  # fmt: skip
+
+    def _save_background(self, camera: str) -> None:
         path = self._background_path(camera)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._backgrounds[camera].save(path)
         except OSError as exc:
             # The model is in use; a restart will have to capture it again.
-            log.warning("background of %s fitted but not saved (%s)", camera, exc)
+            log.warning("background of %s not saved (%s)", camera, exc)
             return
-        log.info("background of %s fitted on %d frames, saved to %s", camera, len(captured),
-                 path)  # fmt: skip
+        self._saved_at[camera] = time.monotonic()
+        log.info("background of %s saved to %s", camera, path)
 
     def _depth_camera(self, camera: str) -> DepthCamera:
         info = self._infos[camera]
@@ -500,6 +544,8 @@ class SensorFusion:
         if perceived is None:
             return None
         result, robot, oldest, heat = perceived
+        if result.background_learned_px:
+            self._keep_learned(result.background_learned_px)
         # The source stamp is the capture of the oldest camera frame used (latency is
         # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
         # The closest pair goes first: the safety FIS waits for it, the predictor does not.
@@ -578,6 +624,11 @@ class SensorFusion:
             "backgrounds": ",".join(sorted(self._backgrounds)),
             "pipeline_cameras": ",".join(sorted(self._pipeline.cameras if self._pipeline else ())),
             "detector_frames_checked": None if check is None else check.checked,
+            # Where the robot stood at the fit and has not yet been seen off: a reading
+            # beyond its surface there is taken for a person.
+            "background_hidden_px": sum(
+                int(b.hidden.sum()) for b in list(self._backgrounds.values())
+            ),
         }
 
     def _notes(self) -> tuple[str, ...]:

@@ -28,7 +28,7 @@ def test_decoys_brought_in_are_not_persons_once_checked():
     empty = Workcell(None, seed=21, decoys=False)
     frames = [empty.step(i / 30, robot) for i in range(12)]
     rig = {s.camera_id: s for s in empty.rig}
-    cameras = depth_cameras(empty.rig, frames)
+    cameras = depth_cameras(empty.rig, frames, robot)
     verdicts = VerdictBook()
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, pinhole(rig["thermal"]), verdicts)
     check = PersonCheck(DEFAULT_WEIGHTS, pinhole(rig["kinect"]), pinhole(rig["thermal"]),

@@ -26,17 +26,30 @@ def _robot(q):
 
 @pytest.fixture(scope="module")
 def setup():
+    """The backgrounds as sensor fusion has them once the robot has run one task cycle in
+    the empty cell: fitted with the robot at home, what it hid there learned as it moved."""
     q0 = np.zeros(7)
     geometry, spheres, links = _robot(q0)
     empty = Workcell(None, seed=11)
-    frames = [empty.step(i / 30, geometry) for i in range(15)]
-    cameras = depth_cameras(empty.rig, frames)
+    home = depth_cameras(empty.rig, [empty.step(i / 30, geometry) for i in range(15)], geometry)
     thermal = pinhole(next(s for s in empty.rig if s.kind == "thermal"))
-    return cameras, thermal, geometry, spheres, links
+    pipeline = PerceptionPipeline(PerceptionConfig(), dict(home), thermal)
+    first_cycle = [_perceive_empty(pipeline, empty, float(t))
+                   for t in np.arange(0.0, default_sia5d_task().period, 1 / 30)]  # fmt: skip
+    return dict(pipeline.cameras), thermal, geometry, spheres, links, home, first_cycle, pipeline
+
+
+def _perceive_empty(pipeline, cell, t: float):
+    """The pipeline on the empty cell, the robot at time t of its task."""
+    model, task = sia5d(), default_sia5d_task()
+    centres, radii, links = model.link_spheres(task.evaluate(t)[0])
+    frames = cell.step(t, robot_at(model, task, t))
+    return pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links, t,
+                            frames.temperature_c["thermal"])  # fmt: skip
 
 
 def test_empty_cell_has_no_people(setup):
-    cameras, thermal, geometry, spheres, links = setup
+    cameras, thermal, geometry, spheres, links, *_ = setup
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
     empty = Workcell(None, seed=12)
     for i in range(5):
@@ -47,7 +60,7 @@ def test_empty_cell_has_no_people(setup):
 
 
 def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
-    cameras, thermal, geometry, spheres, links = setup
+    cameras, thermal, geometry, spheres, links, *_ = setup
     verdicts = VerdictBook(confirmations=1)
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, verdicts)
     cell = Workcell(ProceduralEpisodes(3), seed=13, decoys=False)
@@ -72,7 +85,7 @@ def test_the_worker_is_found_and_the_closest_pair_tracked(setup):
 
 @pytest.mark.parametrize("guard_m", [0.0, 10.0])
 def test_a_cluster_shown_not_a_person_counts_only_within_the_decoy_guard(setup, guard_m):
-    cameras, thermal, geometry, spheres, links = setup
+    cameras, thermal, geometry, spheres, links, *_ = setup
     verdicts = VerdictBook(confirmations=1)
     pipeline = PerceptionPipeline(PerceptionConfig(decoy_guard_m=guard_m), cameras, thermal,
                                   verdicts)  # fmt: skip
@@ -94,7 +107,7 @@ def test_a_cluster_shown_not_a_person_counts_only_within_the_decoy_guard(setup, 
 
 def test_a_tool_in_hand_is_cold_and_the_skin_warm(setup):
     """The thermal point cloud tells a held screwdriver (23 C) from the hand holding it."""
-    cameras, thermal, geometry, spheres, links = setup
+    cameras, thermal, geometry, spheres, links, *_ = setup
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, VerdictBook())
     motion = ProceduralEpisodes(3)
     cell = Workcell(motion, seed=13, decoys=False)
@@ -133,24 +146,29 @@ def _near_capsules(points, capsules, tolerance_m):
 
 
 def test_nothing_is_found_when_only_the_robot_moves(setup):
-    """The background was taken with the robot at home; along its task the robot is
-    foreground everywhere else, and the self-filter must remove all of it."""
-    cameras, thermal, _, _, _ = setup
-    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
-    model, task = sia5d(), default_sia5d_task()
+    """The background was taken with the robot at home. Along its task the robot is
+    foreground everywhere else, and the self-filter must remove all of it. What it hid at
+    home is foreground as it moves off (it may be anyone), until a few frame sets have
+    shown it with nobody near (some of it only for a frame a cycle): from the third task
+    cycle on nothing is found anywhere."""
+    cameras, _, _, _, _, home, first_cycle, pipeline = setup
+    assert first_cycle[0].clusters, "what the robot hid at home is not known at first"
+    assert sum(r.background_learned_px for r in first_cycle) > 10_000
+    hidden = sum(int(c.background.hidden.sum()) for c in home.values())
+    still = sum(int(c.background.hidden.sum()) for c in cameras.values())
+    assert still < hidden / 2  # the rest: the base, which never moves
     empty = Workcell(None, seed=14)
-    for t in np.linspace(0.0, task.period, 40, endpoint=False):
-        geometry = robot_at(model, task, float(t))
-        centres, radii, links = model.link_spheres(task.evaluate(float(t))[0])
-        frames = empty.step(float(t), geometry)
-        result = pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links,
-                                  float(t), frames.temperature_c["thermal"])  # fmt: skip
+    period = default_sia5d_task().period
+    for t in np.arange(period, 2 * period, 1 / 30):
+        _perceive_empty(pipeline, empty, float(t))
+    for t in np.linspace(2 * period, 3 * period, 40, endpoint=False):
+        result = _perceive_empty(pipeline, empty, float(t))
         assert result.clusters == (), f"the moving robot seen as a person at t = {t:.2f} s"
 
 
 def test_the_worker_is_found_whenever_visible(setup):
     """Through whole procedural episodes (entering, reaching, leaving), the robot working."""
-    cameras, thermal, _, _, _ = setup
+    cameras, thermal, *_ = setup
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
     model, task = sia5d(), default_sia5d_task()
     episodes = ProceduralEpisodes(5)
@@ -206,7 +224,7 @@ def test_the_tracked_velocity_follows_the_reaching_hand(setup, model):
 
     The robot is out of the frames (its absence is no foreground) and a probe sphere 0.25 m
     above the target box stands in for it, so the hand reaching in is the closest part."""
-    cameras, thermal, _, _, _ = setup
+    cameras, thermal, *_ = setup
     motion = ProceduralEpisodes(3)
     cell = Workcell(motion, seed=16, decoys=False)
     boxes = default_layout().box_centres_xy
@@ -256,7 +274,7 @@ def test_the_closest_temperature_is_of_the_point_itself(setup):
     """Where the depth camera beside the thermal camera sees something nearer than the
     closest point (the arm, the worker's other hand), the thermal reading there is of that:
     the closest temperature is unknown then (the FIS takes skin), and a reading otherwise."""
-    cameras, thermal, _, _, _ = setup
+    cameras, thermal, *_ = setup
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal,
                                   thermal_viewpoint="kinect")  # fmt: skip
     model, task = sia5d(), default_sia5d_task()
@@ -313,7 +331,7 @@ def _patch_facing(frame, camera, point, width_m, height_m):
 )
 def test_a_hand_seen_alone_counts_only_beside_the_robot(setup, gap_m, size_m, eps_fragment,
                                                           found):  # fmt: skip
-    cameras, thermal, geometry, spheres, links = setup
+    cameras, thermal, geometry, spheres, links, *_ = setup
     pipeline = PerceptionPipeline(PerceptionConfig(eps_fragment=eps_fragment), cameras, thermal)
     camera = cameras["kinect"]
     eye = camera.pose_cell_from_camera[:3, 3]

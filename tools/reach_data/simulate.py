@@ -34,7 +34,7 @@ from services.workcell_sim.body import KEYPOINT_INDEX
 from services.workcell_sim.mocap import MocapReplay, parse_trial_name, read_vicon_csv
 from services.workcell_sim.worker import IdleMotion, Worker
 from services.workcell_sim.world import MotionSource, Workcell
-from tools.simcell import depth_cameras, pinhole, robot_at
+from tools.simcell import commissioned_cameras, pinhole, robot_at
 
 FRAME_RATE_HZ = 30.0
 BACKGROUND_FRAMES = 12
@@ -67,11 +67,10 @@ class SimulatedRecorder:
         self.frame_rate_hz = frame_rate_hz
         self.model = sia5d()
         self.task = default_sia5d_task(self.model)
-        empty = Workcell(None, seed=seed + 1, decoys=False)
-        start = robot_at(self.model, self.task, 0.0)
-        frames = [empty.step(i / frame_rate_hz, start) for i in range(BACKGROUND_FRAMES)]
-        self._cameras = depth_cameras(empty.rig, frames)
-        self._thermal = pinhole(next(s for s in empty.rig if s.kind == "thermal"))
+        # A commissioned cell's backgrounds, as the closed-loop scenarios have them.
+        self._cameras = commissioned_cameras(0, BACKGROUND_FRAMES, frame_rate_hz)
+        rig = Workcell(None, seed=seed + 1, decoys=False).rig
+        self._thermal = pinhole(next(s for s in rig if s.kind == "thermal"))
 
     def record(self, episode: Episode, progress: Progress | None = None) -> Recording:
         pipeline = PerceptionPipeline(PerceptionConfig(), self._cameras, self._thermal,

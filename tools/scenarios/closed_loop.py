@@ -72,7 +72,7 @@ from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.motion import Delayed
 from services.workcell_sim.worker import Worker
 from services.workcell_sim.world import Workcell
-from tools.simcell import depth_cameras, pinhole, robot_geometry
+from tools.simcell import commissioned_cameras, pinhole, robot_geometry
 
 Mode = Literal["fis", "constant", "ideal", "floor", "predict"]
 MODES: tuple[Mode, ...] = ("fis", "constant", "ideal", "floor", "predict")
@@ -181,18 +181,15 @@ class ClosedLoop:
         self.monitor = SafetyMonitor(monitor_config, _NoRisk() if mode == "floor" else None)
         self.predictor = reach_predictor(config.predictor_model) if mode == "predict" else None
         self.prediction: ReachPrediction | None = None  # the newest, of the frame before
-        # The background: the empty cell with the robot at its initial pose (the worker and
-        # the decoys are brought in later, as a service that starts first would see it).
-        empty = Workcell(None, seed=seed + 1, decoys=False)
-        still = robot_geometry(self.model, self.controller.read_joint_state()[0])
-        frames = [empty.step(i / config.frame_rate_hz, still)
-                  for i in range(config.background_frames)]  # fmt: skip
-        thermal = pinhole(next(s for s in empty.rig if s.kind == "thermal"))
+        # The backgrounds of a commissioned cell: fitted with the robot at the start of its
+        # task, what it hid there learned as it ran with nobody in the cell (the worker and
+        # the decoys are brought in later). One for every seed: a cell is commissioned once.
+        cameras = commissioned_cameras(0, config.background_frames, config.frame_rate_hz)
+        thermal = pinhole(next(s for s in self.cell.rig if s.kind == "thermal"))
         verdicts = VerdictBook()
-        cameras = depth_cameras(empty.rig, frames)
-        self.pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, verdicts,
+        self.pipeline = PerceptionPipeline(PerceptionConfig(), dict(cameras), thermal, verdicts,
                                            thermal_viewpoint="kinect")  # fmt: skip
-        kinect = pinhole(next(s for s in empty.rig if s.camera_id == "kinect"))
+        kinect = pinhole(next(s for s in self.cell.rig if s.camera_id == "kinect"))
         self.person_check = PersonCheck(DEFAULT_WEIGHTS, kinect, thermal, verdicts)
         self.next_check_s = 0.0
         self.pending: list[_Pending] = []
