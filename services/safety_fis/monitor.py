@@ -95,9 +95,11 @@ class MonitorConfig:
     # vanish beside the robot, perception lost them.
     lost_person_hold_s: float = 1.0
     # A Kalman velocity less certain than this (standard deviation, m/s) is no measurement
-    # of the human speed: a track just started has 1.6 m/s, its first update about 0.75 m/s.
-    # S then takes the ISO/TS 15066 constant speed (eq. 1), not a speed of 0.
-    max_velocity_sigma: float = 1.0
+    # of the human speed: a track just started has 1.6 m/s, its first update about 0.78 m/s
+    # and its second about 0.54. S then takes the ISO/TS 15066 constant speed (eq. 1), not
+    # a speed of 0. At the first update the estimate is still pulled towards the new
+    # track's 0: 1.58 m/s for a hand coming at 2.0 (S 0.19 m short); at the second 1.95.
+    max_velocity_sigma: float = 0.6
     # The fastest any point of the robot moves (m/s) and its velocity changes (m/s^2) at
     # k = 1: how much faster than measured it may approach before it stops, as k rises and
     # along its path. The demo cell's SIA5D task reaches 0.89 m/s and 3.7 m/s^2.

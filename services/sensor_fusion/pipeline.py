@@ -88,9 +88,11 @@ class PerceptionConfig:
     eps_fragment: int = 8
     robot_padding_m: float = 0.04
     # Within this distance of the robot every cluster counts for the closest pair, even one
-    # the detector showed not a person: about the static part of S (B + C + Z_S + Z_R), where
-    # an arm merged into a decoy's cluster must not be ignored.
-    decoy_guard_m: float = 0.4
+    # the detector showed not a person: at least the S of someone standing still beside the
+    # robot at its full speed (B + C + Z_S + Z_R + v_R T_R: 0.40 + 1.0 x 0.15 m), since a
+    # worker holding still can be missed by the detector check after check, and an arm
+    # merged into a decoy's cluster must not be ignored.
+    decoy_guard_m: float = 0.6
     # The background the robot hid at the fit is learned only this far from anyone seen: a
     # hand behind where it stood is within an arm's reach of the rest of the person.
     learn_clearance_m: float = 1.0

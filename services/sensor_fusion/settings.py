@@ -57,10 +57,12 @@ class SensorFusionSettings(ServiceSettings):
         description="Padding of the robot's link spheres in the self-filter (m).",
     )
     decoy_guard_m: float = Field(
-        0.4,
-        ge=0,
+        0.6,
+        ge=0.4,
         description="Within this distance of the robot a cluster counts for the closest pair "
-        "even when the detector showed it is not a person (m).",
+        "even when the detector showed it is not a person (m): at least the S of someone "
+        "standing still beside the robot at its full speed (B + C + Z_S + Z_R + v_R T_R), "
+        "whom the detector may miss check after check.",
     )
     max_unseen_background: float = Field(
         0.3,

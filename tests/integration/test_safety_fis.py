@@ -33,7 +33,8 @@ def closest(seq: int, distance: float | None, approach_m_s: float = 0.0) -> Clos
         cell=CELL, seq=seq, stamp_ns=now, source_stamp_ns=now, present=present,
         human_point=(d, 0.0, 0.6), robot_point=(0.0, 0.0, 0.6), distance_m=d, link_index=3,
         cluster_id=1, human_temperature_c=34.0, tracked_point=(d, 0.0, 0.6),
-        tracked_velocity=np.array([-approach_m_s, 0.0, 0.0]), tracked_covariance=np.eye(6),
+        tracked_velocity=np.array([-approach_m_s, 0.0, 0.0]),
+        tracked_covariance=np.eye(6) * 0.01,  # a track settled: 0.1 m/s
         robot_point_velocity=np.zeros(3), robot_applied_k=1.0 if present else None,
         robot_state_stamp_ns=now if present else None,
         sphere_gaps_m=np.zeros(int(present)), sphere_approach_m_s=np.zeros(int(present)),

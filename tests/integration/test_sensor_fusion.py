@@ -426,3 +426,13 @@ def test_frames_unlike_their_camera_info_give_no_closest_pair(isolated_session, 
         wait_for(lambda: cameras.send(("kinect",)) or bench.closest[-1].source_stamp_ns > resume,
                  10, "pairs again")  # fmt: skip
         assert counters.snapshot().get("frame_sets_background_deferred", 0) == 0
+
+
+def test_the_robot_is_left_out_of_the_background_it_is_fitted_with(isolated_session, tmp_path):
+    """The pixels on the robot (its state's spheres) are no background: the saved model
+    marks them hidden, and the status says how many are."""
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)
+        hidden_px = bench.fusion.status().details["background_hidden_px"]
+    saved = BackgroundModel.load(tmp_path / CELL / "kinect.npz", camera_id="kinect")
+    assert hidden_px == int(saved.hidden.sum()) > 500

@@ -385,7 +385,7 @@ def test_a_robot_k_out_of_range_stops_the_robot(robot_k):
     assert decision.k == 0.0 and "k must lie in [0, 1]" in decision.reason
 
 
-@pytest.mark.parametrize("sigma", [1.6, math.inf, math.nan])
+@pytest.mark.parametrize("sigma", [1.6, 0.78, math.inf, math.nan])
 def test_a_new_track_takes_the_iso_speed_not_a_speed_of_0(sigma):
     # A track that has just (re)started says v = 0 with its initial 1.6 m/s uncertainty: a
     # hand 0.9 m away may be coming at 2 m/s, so S is the ISO form's, not its floor.
@@ -395,8 +395,20 @@ def test_a_new_track_takes_the_iso_speed_not_a_speed_of_0(sigma):
     assert new.terms.v_h == pytest.approx(1.6) and new.terms.alpha == 1.0 and new.k == 0.0
     assert "human speed not yet tracked" in new.reason
     steady = SafetyMonitor(MonitorConfig(**STEADY))
-    tracked = steady.decide(_closest(distance=0.9, velocity_sigma=0.75), ROBOT, 10.0)
+    tracked = steady.decide(_closest(distance=0.9, velocity_sigma=0.54), ROBOT, 10.0)
     assert tracked.terms.s < 0.5 and tracked.k == 1.0 and "tracked" not in tracked.reason
+
+
+def test_a_restarted_track_is_trusted_once_its_speed_is_near_the_truth():
+    """A hand coming at a steady 2 m/s, its track restarted: at the first update the
+    estimate is still pulled towards the new track's 0 (1.58 m/s), and is not trusted."""
+    limit = MonitorConfig().max_velocity_sigma
+    tracker = ClosestPointTracker()
+    for i in range(4):
+        tracked = tracker.update(np.array([1.0 - 2.0 * i / 30, 0.0, 1.0]), i / 30, cluster_id=4)
+        speed = -float(tracked.velocity[0])
+        if velocity_sigma(tracked.covariance) <= limit:
+            assert i >= 2 and speed > 0.95 * 2.0, (i, speed)
 
 
 def test_velocity_sigma_of_a_new_and_of_an_updated_track():

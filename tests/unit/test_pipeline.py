@@ -10,11 +10,12 @@ from services.safety_fis.separation import SeparationParameters
 from services.sensor_fusion.fusion import sees_point
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
 from services.sensor_fusion.validation import VerdictBook
-from services.workcell_sim.body import KEYPOINT_INDEX
+from services.workcell_sim.body import KEYPOINT_INDEX, BodyDimensions, BodyPose
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
 from services.workcell_sim.scene import default_layout
+from services.workcell_sim.worker import NO_REACH
 from services.workcell_sim.world import RobotGeometry, Workcell, robot_body, worker_body
-from tools.simcell import depth_cameras, pinhole, robot_at
+from tools.simcell import commissioned_cameras, depth_cameras, pinhole, robot_at
 
 
 def _robot(q):
@@ -348,3 +349,81 @@ def test_a_hand_seen_alone_counts_only_beside_the_robot(setup, gap_m, size_m, ep
     assert result.closest.distance_m == pytest.approx(gap_m, abs=0.03)
     (fragment,) = result.clusters
     assert 8 <= len(fragment.points) < PerceptionConfig().eps_worker, len(fragment.points)
+
+
+class _Leaning:
+    """A worker standing at the +y edge of the table, leaning in, the right hand at `hand`:
+    into the robot's feeder lane, where the robot stood when the backgrounds were fitted."""
+
+    dims = BodyDimensions()
+
+    def __init__(self, hand) -> None:
+        hand = np.asarray(hand, dtype=float)
+        shoulder = np.array([0.11, 0.88, 0.58])
+        reach = (hand - shoulder) / np.linalg.norm(hand - shoulder)
+        wrist = hand - 0.076 * reach
+        self._pose = BodyPose.from_dict({
+            "head": [0.30, 0.86, 0.78], "neck": [0.30, 0.89, 0.64],
+            "sternum": [0.30, 0.95, 0.50], "pelvis": [0.30, 1.05, 0.15],
+            "l_shoulder": [0.49, 0.90, 0.58], "l_elbow": [0.52, 0.93, 0.27],
+            "l_wrist": [0.53, 0.93, 0.02], "l_hand": [0.53, 0.93, -0.05],
+            "r_shoulder": shoulder, "r_elbow": wrist - 0.255 * reach + [0.0, 0.0, -0.05],
+            "r_wrist": wrist, "r_hand": hand,
+        })  # fmt: skip
+
+    def pose_at(self, t: float) -> BodyPose:
+        return self._pose
+
+    def truth_at(self, t: float):
+        return NO_REACH
+
+
+HAND_IN_THE_FEEDER_LANE = (0.20, 0.35, 0.40)
+
+
+def _distances_as_the_robot_returns(pipeline, cell, times):
+    """(t, perceived, true closest distance, points seen within 12 cm of the hand) as the
+    robot comes back to pick in the lane."""
+    model, task = sia5d(), default_sia5d_task()
+    out = []
+    for t in times:
+        centres, radii, links = model.link_spheres(task.evaluate(float(t))[0])
+        frames = cell.step(float(t), robot_at(model, task, float(t)))
+        result = pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links,
+                                  float(t))  # fmt: skip
+        perceived = np.inf if result.closest is None else result.closest.distance_m
+        points = np.vstack([c.points for c in result.clusters] or [np.zeros((0, 3))])
+        near = int((np.linalg.norm(points - HAND_IN_THE_FEEDER_LANE, axis=1) < 0.12).sum())
+        out.append((float(t), perceived, frames.truth.min_distance_m, near))
+    return out
+
+
+def test_a_hand_behind_where_the_robot_stood_at_the_fit_is_seen():
+    """The robot stood in the feeder lane while the backgrounds were fitted. Taken for the
+    background, it left both cameras blind behind it: most of this hand went unseen, and
+    the rest was further away than the hand was, up to contact (at 7 s: 0.113 m for
+    -0.004 m)."""
+    pipeline = PerceptionPipeline(PerceptionConfig(), commissioned_cameras())
+    cell = Workcell(_Leaning(HAND_IN_THE_FEEDER_LANE), seed=3)
+    seen = _distances_as_the_robot_returns(pipeline, cell, np.arange(6.0, 7.01, 0.2))
+    for t, perceived, true, near in seen:
+        assert perceived - true < 0.06, f"t = {t:.1f} s: {perceived:.3f} m for {true:.3f} m"
+        # The robot taken for background, a third of this was seen (27 to 63 points).
+        assert near >= 75, f"t = {t:.1f} s: {near} points of the hand seen"
+
+
+def test_a_hand_behind_where_the_robot_stood_is_never_learned_as_background():
+    """Sensor fusion fitted the backgrounds with the worker already leaning in behind the
+    robot: as the robot moves off, the hand it uncovers stays foreground (the rest of the
+    worker is within reach of it), however long it stays."""
+    model, task = sia5d(), default_sia5d_task()
+    start = robot_at(model, task, 0.0)
+    empty = Workcell(None, seed=4)
+    home = depth_cameras(empty.rig, [empty.step(i / 30, start) for i in range(12)], start)
+    pipeline = PerceptionPipeline(PerceptionConfig(), home)
+    cell = Workcell(_Leaning(HAND_IN_THE_FEEDER_LANE), seed=3)
+    seen = _distances_as_the_robot_returns(pipeline, cell, np.arange(0.0, 7.01, 1 / 15))
+    for t, perceived, true, near in seen:
+        if t >= 6.0:
+            assert perceived - true < 0.06, f"t = {t:.1f} s: {perceived:.3f} m for {true:.3f} m"
+            assert near >= 75, f"t = {t:.1f} s: {near} points of the hand seen"
