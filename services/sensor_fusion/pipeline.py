@@ -192,10 +192,10 @@ class PerceptionPipeline:
             motion_model=config.tracking_model, jerk_sigma=config.tracking_jerk_sigma,
             accel_sigma=config.tracking_accel_sigma,
         )  # fmt: skip
-        # Where the last frame set showed people (their points seen against a known
-        # background), each box grown by an arm's reach: the background the robot hid at the
-        # fit is learned only outside them (a hand behind where the robot stood must not be
-        # learned as background). None before any frame set.
+        # The boxes of the people the last frame set showed (their points seen against a
+        # known background): the background the robot hid at the fit is learned only an
+        # arm's reach (learn_clearance_m) outside them, so that a hand behind where the robot
+        # stood is not learned as background. None before any frame set.
         self._people_boxes: list[tuple[NDArray, NDArray]] | None = None
         self._uncovered: dict[str, _UncoveredReadings] = {}
 
@@ -319,14 +319,13 @@ class PerceptionPipeline:
             parts.append(
                 pixels_to_cell_points(frame, mask, camera.intrinsics, camera.pose_cell_from_camera)
             )
+            shown = np.flatnonzero(mask & (frame != 0))  # the pixels of the points, in order
+            beyond = np.zeros(len(shown), bool)
             if background.hides_any:
-                shown = np.flatnonzero(mask & (frame != 0))  # the order of the points
-                beyond = frame > background.beyond_mm(self.config.eps_bs_m, self.config.noise_k)
-                uncovered.append(beyond.reshape(-1)[shown])
-                pixels.append((camera_id, shown))
-            else:
-                uncovered.append(np.zeros(len(parts[-1]), bool))
-                pixels.append((camera_id, np.zeros(len(parts[-1]), np.intp)))
+                limit = background.beyond_mm(self.config.eps_bs_m, self.config.noise_k)
+                beyond = frame.reshape(-1)[shown] > limit.reshape(-1)[shown]
+            uncovered.append(beyond)
+            pixels.append((camera_id, shown))
         watch.lap("foreground")
         if not parts:
             return np.zeros((0, 3), np.float32), np.zeros(0, bool), pixels
