@@ -17,6 +17,7 @@ the `VerdictBook`; a cluster without a recent verdict counts as a person.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -96,6 +97,9 @@ class PerceptionConfig:
     # The background the robot hid at the fit is learned only this far from anyone seen: a
     # hand behind where it stood is within an arm's reach of the rest of the person.
     learn_clearance_m: float = 1.0
+    # ... nor where anyone was seen this long before: someone who stepped behind where the
+    # robot stood, out of every camera's view, before it moved off.
+    learn_memory_s: float = 10.0
     # The closest point's Kalman filter (tracking.py): constant acceleration lags a recorded
     # reach about half as much as constant velocity (benchmarks/bench_tracking_lag.py).
     tracking_model: MotionModel = "constant_acceleration"
@@ -192,11 +196,12 @@ class PerceptionPipeline:
             motion_model=config.tracking_model, jerk_sigma=config.tracking_jerk_sigma,
             accel_sigma=config.tracking_accel_sigma,
         )  # fmt: skip
-        # The boxes of the people the last frame set showed (their points seen against a
-        # known background): the background the robot hid at the fit is learned only an
-        # arm's reach (learn_clearance_m) outside them, so that a hand behind where the robot
-        # stood is not learned as background. None before any frame set.
-        self._people_boxes: list[tuple[NDArray, NDArray]] | None = None
+        # Per second of the last `learn_memory_s`, the box of all the people its frame sets
+        # showed (their points seen against a known background): the background the robot
+        # hid at the fit is learned only an arm's reach (learn_clearance_m) outside them, so
+        # that a hand behind where the robot stood, or someone who stepped there out of view,
+        # is not learned as background. None before any frame set.
+        self._people_seen: dict[int, tuple[NDArray, NDArray]] | None = None
         self._uncovered: dict[str, _UncoveredReadings] = {}
 
     def add_camera(self, camera: DepthCamera) -> None:
@@ -236,7 +241,7 @@ class PerceptionPipeline:
         else:
             self._tracker.reset()
         watch.lap("kalman")
-        self._people_boxes = self._people_extent(temps, unknown_voxels)
+        self._remember_people(time_s, self._people_extent(temps, unknown_voxels))
         return Perception(
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
             watch.ms, count, learned,
@@ -247,7 +252,7 @@ class PerceptionPipeline:
         the next frame set on, those with enough have the background learned), away from the
         people of the last frame set; how many were learned. Until then what such a pixel
         shows is foreground: whoever is behind where the robot stood is seen."""
-        if self._people_boxes is None or not uncovered.any():
+        if self._people_seen is None or not uncovered.any():
             return 0
         learned, start = 0, 0
         for camera_id, shown in pixels:
@@ -272,9 +277,21 @@ class PerceptionPipeline:
     def _clear_of_people(self, points) -> NDArray[np.bool_]:
         clear = np.ones(len(points), bool)
         reach = self.config.learn_clearance_m
-        for low, high in self._people_boxes or ():
+        for low, high in (self._people_seen or {}).values():
             clear &= ~((points >= low - reach) & (points <= high + reach)).all(axis=1)
         return clear
+
+    def _remember_people(self, time_s: float, boxes) -> None:
+        seen = {} if self._people_seen is None else self._people_seen
+        if boxes:
+            second = math.floor(time_s)
+            low, high = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+            if second in seen:
+                low, high = np.minimum(low, seen[second][0]), np.maximum(high, seen[second][1])
+            seen[second] = (low, high)
+        # Older ones are forgotten; so are those of a clock that stepped back.
+        memory = self.config.learn_memory_s
+        self._people_seen = {t: b for t, b in seen.items() if abs(time_s - t) <= memory + 1}
 
     def _people_extent(self, clusters, unknown_voxels) -> list[tuple[NDArray, NDArray]]:
         """The box of each person candidate's points seen against a known background."""

@@ -99,6 +99,7 @@ class SensorFusion:
         self._deferred: dict[str, str] = {}  # camera -> why its background waits
         self._backgrounds: dict[str, BackgroundModel] = {}
         self._saved_at: dict[str, float] = {}  # monotonic time of each camera's last save
+        self._unsaved: set[str] = set()  # cameras whose background learned more since
         self._pipeline: PerceptionPipeline | None = None
         self._last_set_ns = -1
         self._info_asked_at = -math.inf
@@ -389,16 +390,19 @@ class SensorFusion:
         self._save_background(camera)
 
     def _keep_learned(self, pixels: int) -> None:
-        """Take in the background the pipeline learned where the robot stood at the fit, and
-        save it now and then (a restart then need not learn it again)."""
+        """Take in the background the pipeline learned where the robot stood at the fit."""
         self._runtime.counters.add("background_pixels_learned", pixels)
         for camera, depth_camera in self._pipeline.cameras.items():
-            learned = depth_camera.background
-            if learned is self._backgrounds.get(camera):
-                continue
-            self._backgrounds[camera] = learned
+            if depth_camera.background is not self._backgrounds.get(camera):
+                self._backgrounds[camera] = depth_camera.background
+                self._unsaved.add(camera)
+
+    def _save_learned(self) -> None:
+        """Save what was learned now and then: a restart then need not learn it again."""
+        for camera in list(self._unsaved):
             due = time.monotonic() - self._saved_at.get(camera, -math.inf) >= SAVE_LEARNED_S
-            if due or not learned.hides_any:
+            if due or not self._backgrounds[camera].hides_any:
+                self._unsaved.discard(camera)
                 self._save_background(camera)
 
     def _robot_pixels(self, camera: str, frame: DepthFrame) -> np.ndarray | None:
@@ -415,14 +419,14 @@ class SensorFusion:
 
     def _save_background(self, camera: str) -> None:
         path = self._background_path(camera)
+        self._saved_at[camera] = time.monotonic()
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._backgrounds[camera].save(path)
         except OSError as exc:
             # The model is in use; a restart will have to capture it again.
-            log.warning("background of %s not saved (%s)", camera, exc)
+            self._throttled.warning("save", "background of %s not saved (%s)", camera, exc)
             return
-        self._saved_at[camera] = time.monotonic()
         log.info("background of %s saved to %s", camera, path)
 
     def _depth_camera(self, camera: str) -> DepthCamera:
@@ -544,14 +548,16 @@ class SensorFusion:
         if perceived is None:
             return None
         result, robot, oldest, heat = perceived
-        if result.background_learned_px:
-            self._keep_learned(result.background_learned_px)
         # The source stamp is the capture of the oldest camera frame used (latency is
         # measured from it); the robot state is matched to it, within MAX_ROBOT_STATE_GAP_S.
         # The closest pair goes first: the safety FIS waits for it, the predictor does not.
         self._closest_pub.put(self._closest_message(result, robot, oldest))
         self._humans_pub.put(self._humans_message(result, oldest))
         self._submit_person_check(result, frames, heat, oldest)
+        if result.background_learned_px:
+            self._keep_learned(result.background_learned_px)
+        if self._unsaved:  # after the messages: a file write takes milliseconds
+            self._save_learned()
         return result
 
     def _submit_person_check(self, result: Perception, frames, heat, stamp_ns: int) -> None:

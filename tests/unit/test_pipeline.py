@@ -9,6 +9,7 @@ from services.robot_bridge.trajectory import default_sia5d_task
 from services.safety_fis.separation import SeparationParameters
 from services.sensor_fusion.fusion import sees_point
 from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
+from services.sensor_fusion.segmentation import BackgroundModel, pixels_to_cell_points
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX, BodyDimensions, BodyPose
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
@@ -427,3 +428,45 @@ def test_a_hand_behind_where_the_robot_stood_is_never_learned_as_background():
         if t >= 6.0:
             assert perceived - true < 0.06, f"t = {t:.1f} s: {perceived:.3f} m for {true:.3f} m"
             assert near >= 75, f"t = {t:.1f} s: {near} points of the hand seen"
+
+
+def test_what_the_robot_uncovers_is_not_learned_where_someone_was_just_seen(monkeypatch):
+    """The worker leaning in behind where the robot stood at the fit is seen, then no
+    longer (stepped out of every camera's view, or left): for 10 s nothing the robot
+    uncovers within reach (1 m) of where they were is learned; then it is."""
+    model, task = sia5d(), default_sia5d_task()
+    start = robot_at(model, task, 0.0)
+    empty = Workcell(None, seed=4)
+    home = depth_cameras(empty.rig, [empty.step(i / 30, start) for i in range(12)], start)
+    pipeline = PerceptionPipeline(PerceptionConfig(), home)
+    learned_points = []  # (t, points) of each background learned
+
+    def spy(background, pixels, readings):
+        camera = home[background.camera_id]
+        image = np.zeros(background.shape, np.uint16)
+        image.reshape(-1)[pixels] = np.median(readings, axis=0).astype(np.uint16)
+        learned_points.append(
+            (
+                now,
+                pixels_to_cell_points(
+                    image, image > 0, camera.intrinsics, camera.pose_cell_from_camera
+                ),
+            )
+        )
+        return learn(background, pixels, readings)
+
+    learn = BackgroundModel.learn
+    monkeypatch.setattr(BackgroundModel, "learn", spy)
+    leaning = Workcell(_Leaning(HAND_IN_THE_FEEDER_LANE), seed=3)
+    centres, radii, links = model.link_spheres(task.evaluate(0.0)[0])
+    seen = pipeline.process(leaning.step(0.0, start).depth_mm, np.column_stack([centres, radii]),
+                            links, 0.0)  # the worker, the robot still at home  # fmt: skip
+    worker = np.vstack([c.points for c in seen.clusters])
+    low, high = worker.min(axis=0) - 1.0, worker.max(axis=0) + 1.0
+    for now in np.arange(0.5, 15.5, 0.5):
+        centres, radii, links = model.link_spheres(task.evaluate(float(now))[0])
+        frames = empty.step(float(now), robot_at(model, task, float(now)))
+        pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links, float(now))
+    near = {t: int(((p >= low) & (p <= high)).all(axis=1).sum()) for t, p in learned_points}
+    assert not any(n for t, n in near.items() if t <= 10.0), near
+    assert sum(n for t, n in near.items() if t > 10.0) > 1000, near
