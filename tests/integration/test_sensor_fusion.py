@@ -7,7 +7,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -139,6 +139,7 @@ class _FusionBench:
     settings: SensorFusionSettings
     cameras: _Cameras
     closest: list[ClosestPoints]
+    node: SensorFusion
 
 
 @contextmanager
@@ -157,7 +158,7 @@ def _fusion_bench(session, tmp_path) -> Iterator[_FusionBench]:
     for thread in threads:
         thread.start()
     try:
-        yield _FusionBench(runtimes[1], fusion_settings, cameras, closest)
+        yield _FusionBench(runtimes[1], fusion_settings, cameras, closest, nodes[1])
     finally:
         for runtime in runtimes:
             runtime.close()
@@ -436,3 +437,21 @@ def test_the_robot_is_left_out_of_the_background_it_is_fitted_with(isolated_sess
         hidden_px = bench.fusion.status().details["background_hidden_px"]
     saved = BackgroundModel.load(tmp_path / CELL / "kinect.npz", camera_id="kinect")
     assert hidden_px == int(saved.hidden.sum()) > 500
+
+
+def test_what_is_learned_of_the_background_is_saved(isolated_session, tmp_path):
+    """Once the pipeline learns the background of a pixel the robot hid, the model is saved
+    (when the last hidden pixel is learned at once; else at most every 10 s)."""
+    path = tmp_path / CELL / "kinect.npz"
+    with _fusion_bench(isolated_session, tmp_path) as bench:
+        _kinect_running(bench)  # no frame is sent after this: the work loop waits
+        node = bench.node
+        camera = node._pipeline.cameras["kinect"]
+        hidden = np.flatnonzero(camera.background.hidden)
+        learned = camera.background.learn(hidden, np.full((3, len(hidden)), 2000, np.uint16))
+        node._pipeline.cameras["kinect"] = replace(camera, background=learned)
+        node._keep_learned(len(hidden))
+        node._save_learned()
+        assert bench.fusion.counters.get("background_pixels_learned") == len(hidden)
+        assert bench.fusion.status().details["background_hidden_px"] == 0
+    assert not BackgroundModel.load(path, camera_id="kinect").hidden.any()

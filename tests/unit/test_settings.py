@@ -58,25 +58,29 @@ def test_bad_options_exit_2_naming_the_option(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_bad_config_files_exit_2(tmp_path, capsys):
-    for text, message in (("rate_hz: [1", "not valid"), ("- 1\n- 2\n", "mapping"),
-                          ("bogus: 1\n", "--bogus")):  # fmt: skip
-        path = tmp_path / "bad.yaml"
-        path.write_text(text)
-        with pytest.raises(SystemExit) as exit_info:
-            load_settings(Demo, ["--config", str(path)], "p", "d")
-        assert exit_info.value.code == 2
-        assert message in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        load_settings(Demo, ["--config", str(tmp_path / "missing.yaml")], "p", "d")
-    for data, message in ((b"rate_hz: \xff\n", "not UTF-8"),
-                          (b"[" * 10_000 + b"]" * 10_000, "nests too deeply")):  # fmt: skip
-        path = tmp_path / "bad.yaml"
-        path.write_bytes(data)
-        with pytest.raises(SystemExit) as exit_info:
-            load_settings(Demo, ["--config", str(path)], "p", "d")
-        assert exit_info.value.code == 2
-        assert message in capsys.readouterr().err
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        (b"rate_hz: [1", "not valid"),
+        (b"- 1\n- 2\n", "mapping"),
+        (b"bogus: 1\n", "--bogus"),
+        (b"rate_hz: \xff\n", "not UTF-8"),
+        (b"[" * 10_000 + b"]" * 10_000, "nests too deeply"),
+    ],
+)
+def test_bad_config_files_exit_2(tmp_path, capsys, data, message):
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(data)
+    with pytest.raises(SystemExit) as exit_info:
+        load_settings(Demo, ["--config", str(path)], "p", "d")
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_missing_config_file_exits_2():
+    with pytest.raises(SystemExit) as exit_info:
+        load_settings(Demo, ["--config", "missing.yaml"], "p", "d")
+    assert exit_info.value.code == 2
 
 
 @pytest.mark.parametrize("value", ["inf", "nan"])
