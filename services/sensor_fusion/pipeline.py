@@ -51,6 +51,7 @@ def thin_points(points: NDArray, voxel_m: float) -> NDArray[np.intp]:
 
 
 MESSAGE_VOXEL_M = 0.04  # the default voxel of the cluster points sensor fusion publishes
+_MEMORY_CELL_M = 0.5  # the boxes of what was seen are merged by cells this wide
 
 
 def robot_pixels(
@@ -196,12 +197,13 @@ class PerceptionPipeline:
             motion_model=config.tracking_model, jerk_sigma=config.tracking_jerk_sigma,
             accel_sigma=config.tracking_accel_sigma,
         )  # fmt: skip
-        # Per second of the last `learn_memory_s`, the box of all the people its frame sets
-        # showed (their points seen against a known background): the background the robot
+        # Boxes of the clusters the frame sets of the last `learn_memory_s` showed (their
+        # points seen against a known background; any cluster, since the detector may miss a
+        # worker who holds still), merged by second and place: the background the robot
         # hid at the fit is learned only an arm's reach (learn_clearance_m) outside them, so
         # that a hand behind where the robot stood, or someone who stepped there out of view,
         # is not learned as background. None before any frame set.
-        self._people_seen: dict[int, tuple[NDArray, NDArray]] | None = None
+        self._people_seen: dict[tuple[int, ...], tuple[NDArray, NDArray]] | None = None
         self._uncovered: dict[str, _UncoveredReadings] = {}
 
     def add_camera(self, camera: DepthCamera) -> None:
@@ -221,15 +223,15 @@ class PerceptionPipeline:
         points, uncovered, pixels = self._foreground_points(depth_mm, watch)
         learned = self._learn_uncovered(depth_mm, points, uncovered, pixels, spheres)
         count = len(points)
-        # The voxels of the points where the robot stood at the fit: no evidence of people,
-        # since what is there is not known yet.
-        unknown_voxels = self._voxels(points[uncovered]) if uncovered.any() else None
+        # What the robot uncovered is no evidence of anyone, not being known yet: of the
+        # points, those of a voxel seen against a known background by some camera are.
+        known_voxels = self._voxels(points[~uncovered]) if uncovered.any() else None
         points = voxel_downsample(points, self.config.voxel_m) if count else points
         watch.lap("downsample")
         if len(points):
             points = points[remove_robot_points(points, spheres, self.config.robot_padding_m)]
         watch.lap("self_filter")
-        clusters = self._clusters(points, spheres, time_s, watch)
+        clusters, every_cluster = self._clusters(points, spheres, time_s, watch)
         temps = self._temperatures(clusters, temperature_c)
         watch.lap("thermal")
         pair, owner = self._closest(temps, spheres, sphere_link, self.config.decoy_guard_m)
@@ -241,7 +243,7 @@ class PerceptionPipeline:
         else:
             self._tracker.reset()
         watch.lap("kalman")
-        self._remember_people(time_s, self._people_extent(temps, unknown_voxels))
+        self._remember_people(time_s, self._seen_extent(points, every_cluster, known_voxels))
         return Perception(
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
             watch.ms, count, learned,
@@ -249,9 +251,10 @@ class PerceptionPipeline:
 
     def _learn_uncovered(self, depth_mm: dict, points, uncovered, pixels, spheres) -> int:
         """Gather readings of the pixels the robot hid at the fit and has moved off (from
-        the next frame set on, those with enough have the background learned), away from the
-        people of the last frame set; how many were learned. Until then what such a pixel
-        shows is foreground: whoever is behind where the robot stood is seen."""
+        the next frame set on, those with enough have the background learned), an arm's reach
+        from whatever was seen in the last `learn_memory_s`; how many were learned. Until then
+        what such a pixel shows is foreground: whoever is behind where the robot stood is
+        seen. A reading beyond what was learned is uncovered in its turn."""
         if self._people_seen is None or not uncovered.any():
             return 0
         learned, start = 0, 0
@@ -282,28 +285,33 @@ class PerceptionPipeline:
         return clear
 
     def _remember_people(self, time_s: float, boxes) -> None:
+        """Keep the boxes, merged by second and by half-metre cell of their centre (a few
+        dozen at most), for `learn_memory_s`."""
+        if not math.isfinite(time_s):
+            return
         seen = {} if self._people_seen is None else self._people_seen
-        if boxes:
-            second = math.floor(time_s)
-            low, high = np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
-            if second in seen:
-                low, high = np.minimum(low, seen[second][0]), np.maximum(high, seen[second][1])
-            seen[second] = (low, high)
+        second = math.floor(time_s)
+        for low, high in boxes:
+            key = (second, *np.floor((low + high) / 2 / _MEMORY_CELL_M).astype(int).tolist())
+            if key in seen:
+                low, high = np.minimum(low, seen[key][0]), np.maximum(high, seen[key][1])
+            seen[key] = (low, high)
         # Older ones are forgotten; so are those of a clock that stepped back.
         memory = self.config.learn_memory_s
-        self._people_seen = {t: b for t, b in seen.items() if abs(time_s - t) <= memory + 1}
+        self._people_seen = {k: b for k, b in seen.items() if abs(time_s - k[0]) <= memory + 1}
 
-    def _people_extent(self, clusters, unknown_voxels) -> list[tuple[NDArray, NDArray]]:
-        """The box of each person candidate's points seen against a known background."""
+    def _seen_extent(self, points, labels, known_voxels) -> list[tuple[NDArray, NDArray]]:
+        """The box of every cluster's points seen against a known background, whatever the
+        detector said of it and however small (of eps_fragment points or more) and far: a
+        worker holding still may be shown not a person, and a hand seen alone is small."""
+        known = np.ones(len(points), bool)
+        if known_voxels is not None and len(points):
+            known = np.isin(self._voxels(points), known_voxels)
         boxes = []
-        for cluster in clusters:
-            if cluster.label == "not_person":
-                continue
-            points = cluster.points
-            if unknown_voxels is not None:
-                points = points[~np.isin(self._voxels(points), unknown_voxels)]
-            if len(points):
-                boxes.append((points.min(axis=0), points.max(axis=0)))
+        for k in range(int(labels.max(initial=-1)) + 1):
+            members = points[(labels == k) & known]
+            if len(members):
+                boxes.append((members.min(axis=0), members.max(axis=0)))
         return boxes
 
     def _voxels(self, points) -> NDArray[np.int64]:
@@ -348,12 +356,17 @@ class PerceptionPipeline:
             return np.zeros((0, 3), np.float32), np.zeros(0, bool), pixels
         return np.vstack(parts), np.concatenate(uncovered), pixels
 
-    def _clusters(self, points, spheres, time_s: float, watch: _Stopwatch) -> list[HumanCluster]:
+    def _clusters(self, points, spheres, time_s: float, watch: _Stopwatch):
+        """The person candidates, and the labels of every cluster of eps_fragment points or
+        more, by decreasing size (-1 for the rest)."""
         if len(points) == 0:
             self._ids.update(points, np.zeros(0, np.int32))
             watch.lap("clustering")
-            return []
-        labels = self._candidate_labels(points, spheres)
+            return [], np.zeros(0, np.int32)
+        config = self.config
+        every = euclidean_clusters(points, config.cluster_tolerance_m,
+                                   min(config.eps_fragment, config.eps_worker))  # fmt: skip
+        labels = self._candidate_labels(points, spheres, every)
         ids = self._ids.update(points, labels)
         watch.lap("clustering")
         self.verdicts.forget(set(self._ids.live_ids))
@@ -364,14 +377,12 @@ class PerceptionPipeline:
             clusters.append(HumanCluster(int(cluster_id), members,
                                          np.full(len(members), np.nan, np.float32), label,
                                          confidence))  # fmt: skip
-        return clusters
+        return clusters, every
 
-    def _candidate_labels(self, points, spheres) -> NDArray[np.int32]:
+    def _candidate_labels(self, points, spheres, labels) -> NDArray[np.int32]:
         """Cluster labels 0..K-1 of the person candidates: the clusters of eps_worker points or
         more, by decreasing size, then the fragments within the decoy guard; -1 for the rest."""
         config = self.config
-        labels = euclidean_clusters(points, config.cluster_tolerance_m,
-                                    min(config.eps_fragment, config.eps_worker))  # fmt: skip
         sizes = np.bincount(labels[labels >= 0])  # decreasing: the clusters come by size
         candidate = sizes >= config.eps_worker
         in_fragment = labels >= int(candidate.sum())

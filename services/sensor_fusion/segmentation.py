@@ -72,7 +72,10 @@ class BackgroundModel:
     that had no reading). The robot is no background: a person behind where it stood would
     be unseen once it left. Its surface stands in for the background there, and a reading
     beyond it as well as one nearer is foreground (`beyond_mm`): the robot has moved off, and
-    what it uncovered is not known until `learn` takes it.
+    what it uncovered is not known until `learn` takes it. `learned`: the hidden pixels whose
+    background was learned. A reading beyond that is still foreground, and is learned in
+    its turn: what stood there when it was learned (a part on the feeder) may have gone, and
+    nobody may hide behind where it was.
     """
 
     camera_id: str
@@ -84,6 +87,10 @@ class BackgroundModel:
     hole_fill_px: int = DEFAULT_HOLE_FILL_PX
     max_range_mm: int = UINT16_MAX
     hidden: BoolArray | None = None
+    learned: BoolArray | None = None
+    # The typical noise by depth (bin centres, noise), of the fit's known pixels: what a
+    # learned pixel's few readings cannot tell. Made once, and kept by the models learned.
+    noise_by_depth: tuple[NDArray, NDArray] | None = field(default=None, repr=False)
     reference_mm: F32 = field(init=False, repr=False)
     reference_noise_mm: F32 = field(init=False, repr=False)
     hides_any: bool = field(init=False, repr=False)  # any pixel hidden
@@ -102,11 +109,14 @@ class BackgroundModel:
         shapes = {self.median_mm.shape, self.noise_mm.shape, self.valid_fraction.shape}
         if len(shapes) != 1 or self.median_mm.ndim != 2:
             raise ValueError(f"BackgroundModel {self.camera_id}: arrays must share one 2-D shape")
-        hidden = np.zeros(self.shape, bool) if self.hidden is None else np.array(self.hidden, bool)
-        if hidden.shape != self.shape:
-            raise ValueError(f"BackgroundModel {self.camera_id}: hidden must be {self.shape}")
-        hidden.setflags(write=False)
-        self.hidden = hidden
+        for name in ("hidden", "learned"):
+            given = getattr(self, name)
+            mask = np.zeros(self.shape, bool) if given is None else np.array(given, bool)
+            if mask.shape != self.shape:
+                raise ValueError(f"BackgroundModel {self.camera_id}: {name} must be {self.shape}")
+            mask.setflags(write=False)
+            setattr(self, name, mask)
+        hidden = self.hidden
         self.reference_mm, self.reference_noise_mm = _reference(
             self.median_mm, self.noise_mm, self.reliable, self.neighbourhood_px, self.hole_fill_px
         )
@@ -155,11 +165,10 @@ class BackgroundModel:
         noise = np.fmax(np.nan_to_num(mad * MAD_TO_SIGMA, nan=0.0), floor).astype(np.float32)
         # A pixel the robot hid in most frames has too few readings to tell its spread.
         samples = valid.sum(axis=0)
-        few = (samples > 0) & (samples < _FEW_SAMPLES)
-        if few.any():
-            known = samples >= _FEW_SAMPLES
-            typical = _typical_noise_mm(median[known], noise[known], median[few])
-            noise[few] = np.fmax(noise[few], typical)
+        known = samples >= _FEW_SAMPLES
+        table = _noise_table(median[known], noise[known])
+        few = (samples > 0) & ~known
+        noise[few] = np.fmax(noise[few], _typical_noise_mm(table, median[few]))
         max_range_mm = UINT16_MAX if max_range_m is None else round(max_range_m * 1000.0)
         hidden = (showing & robot).any(axis=0) & ~seen_free
         # The pixels along the robot's outline that had no reading (its edges scatter the
@@ -170,7 +179,7 @@ class BackgroundModel:
         return cls(
             camera_id, median, noise, valid.mean(axis=0, dtype=np.float32),
             min_valid_fraction, neighbourhood_px, hole_fill_px, min(max_range_mm, UINT16_MAX),
-            hidden,
+            hidden, None, table,
         )  # fmt: skip
 
     def learn(self, pixels: ArrayLike, readings_mm: ArrayLike) -> BackgroundModel:
@@ -185,22 +194,30 @@ class BackgroundModel:
         depth = np.median(readings, axis=0)
         spread = np.median(np.abs(readings - depth), axis=0) * MAD_TO_SIGMA
         median, noise = self.median_mm.copy(), self.noise_mm.copy()
-        valid, hidden = self.valid_fraction.copy(), self.hidden.copy()
+        valid, learned = self.valid_fraction.copy(), self.learned.copy()
         median.reshape(-1)[flat] = depth
         # A few readings tell little of a pixel's spread: never less than the fit's at that
         # depth (a stereo camera's grows with the square of the depth).
         noise.reshape(-1)[flat] = np.fmax(spread, self.typical_noise_mm(depth))
         valid.reshape(-1)[flat] = 1.0
-        hidden.reshape(-1)[flat] = False
+        learned.reshape(-1)[flat] = True
         return BackgroundModel(
             self.camera_id, median, noise, valid, self.min_valid_fraction,
-            self.neighbourhood_px, self.hole_fill_px, self.max_range_mm, hidden,
+            self.neighbourhood_px, self.hole_fill_px, self.max_range_mm, self.hidden, learned,
+            self.noise_by_depth,
         )  # fmt: skip
 
+    @property
+    def unlearned(self) -> BoolArray:
+        """The hidden pixels whose background has not been learned yet."""
+        return self.hidden & ~self.learned
+
     def typical_noise_mm(self, depth_mm: ArrayLike) -> F32:
-        """The median noise of the reliable pixels of about each depth (250 mm bins)."""
-        known = self.reliable & np.isfinite(self.median_mm) & ~self.hidden
-        return _typical_noise_mm(self.median_mm[known], self.noise_mm[known], depth_mm)
+        """The median noise of the fit's known pixels of about each depth (250 mm bins)."""
+        if self.noise_by_depth is None:
+            known = self.reliable & np.isfinite(self.median_mm) & ~self.hidden
+            self.noise_by_depth = _noise_table(self.median_mm[known], self.noise_mm[known])
+        return _typical_noise_mm(self.noise_by_depth, depth_mm)
 
     def beyond_mm(self, eps_bs_m: float, noise_k: float) -> U16:
         """Per-pixel depth (mm) beyond which a reading is foreground too: at the hidden
@@ -263,6 +280,7 @@ class BackgroundModel:
             np.savez_compressed(
                 out, header=np.array(json.dumps(header)), median_mm=self.median_mm,
                 noise_mm=self.noise_mm, valid_fraction=self.valid_fraction, hidden=self.hidden,
+                learned=self.learned,
             )  # fmt: skip
         os.replace(partial, path)
 
@@ -278,11 +296,11 @@ class BackgroundModel:
         with np.load(path, allow_pickle=False) as data:
             header = _read_header(data, path)
             _check_header(header, path, camera_id, shape)
-            missing = [k for k in (*_ARRAYS, "hidden") if k not in data.files]
+            missing = [k for k in (*_ARRAYS, "hidden", "learned") if k not in data.files]
             if missing:
                 raise ValueError(f"background file {path}: incomplete (missing {missing})")
             arrays = {k: data[k].astype(np.float32) for k in _ARRAYS}
-            hidden = data["hidden"].astype(bool)
+            hidden, learned = data["hidden"].astype(bool), data["learned"].astype(bool)
         try:
             camera = str(header["camera"])
             settings = (
@@ -293,7 +311,7 @@ class BackgroundModel:
             raise ValueError(f"background file {path}: incomplete header ({error!r})") from error
         model = cls(
             camera, arrays["median_mm"], arrays["noise_mm"],
-            arrays["valid_fraction"], *settings, hidden,
+            arrays["valid_fraction"], *settings, hidden, learned,
         )  # fmt: skip
         if model.shape != tuple(header["shape"]):
             raise ValueError(f"background file {path}: arrays do not match the header's shape")
@@ -314,18 +332,25 @@ def _as_frame_stack(frames: ArrayLike) -> U16:
     return stack
 
 
-def _typical_noise_mm(known_mm: F32, known_noise_mm: F32, depth_mm: ArrayLike) -> F32:
-    """The median of the known pixels' noise at about each depth, never under the floor."""
-    depth = np.asarray(depth_mm, dtype=np.float32)
-    floor = _noise_floor_mm(depth, DEFAULT_NOISE_FLOOR_M)
+def _noise_table(known_mm: F32, known_noise_mm: F32) -> tuple[NDArray, NDArray]:
+    """(depth bin centres, median noise) of the known pixels, 250 mm bins."""
     if len(known_mm) == 0:
-        return floor
+        return np.zeros(0), np.zeros(0)
     bins = (known_mm // _NOISE_BIN_MM).astype(np.int64)
     order = np.argsort(bins, kind="stable")
     bins, noise = bins[order], known_noise_mm[order]
     edges = np.flatnonzero(np.diff(bins)) + 1
     centres = (bins[np.r_[0, edges]] + 0.5) * _NOISE_BIN_MM
-    typical = [float(np.median(part)) for part in np.split(noise, edges)]
+    return centres, np.array([float(np.median(part)) for part in np.split(noise, edges)])
+
+
+def _typical_noise_mm(table: tuple[NDArray, NDArray], depth_mm: ArrayLike) -> F32:
+    """The noise of the table at each depth, never under the floor."""
+    depth = np.asarray(depth_mm, dtype=np.float32)
+    floor = _noise_floor_mm(depth, DEFAULT_NOISE_FLOOR_M)
+    centres, typical = table
+    if len(centres) == 0:
+        return floor
     return np.fmax(np.interp(depth, centres, typical), floor).astype(np.float32)
 
 

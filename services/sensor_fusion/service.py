@@ -100,6 +100,7 @@ class SensorFusion:
         self._backgrounds: dict[str, BackgroundModel] = {}
         self._saved_at: dict[str, float] = {}  # monotonic time of each camera's last save
         self._unsaved: set[str] = set()  # cameras whose background learned more since
+        self._saver: threading.Thread | None = None  # saving a learned background
         self._pipeline: PerceptionPipeline | None = None
         self._last_set_ns = -1
         self._info_asked_at = -math.inf
@@ -398,12 +399,18 @@ class SensorFusion:
                 self._unsaved.add(camera)
 
     def _save_learned(self) -> None:
-        """Save what was learned now and then: a restart then need not learn it again."""
-        for camera in list(self._unsaved):
-            due = time.monotonic() - self._saved_at.get(camera, -math.inf) >= SAVE_LEARNED_S
-            if due or not self._backgrounds[camera].hides_any:
-                self._unsaved.discard(camera)
-                self._save_background(camera)
+        """Save what was learned, at most every `SAVE_LEARNED_S` and one camera at a time, in
+        a thread of its own (a compressed model takes about 0.1 s): a restart then need not
+        learn it again."""
+        if self._saver is not None and self._saver.is_alive():
+            return
+        now = time.monotonic()
+        due = [c for c in self._unsaved if now - self._saved_at.get(c, -math.inf) >= SAVE_LEARNED_S]
+        if due:
+            self._unsaved.discard(due[0])
+            self._saver = threading.Thread(target=self._save_background, args=(due[0],),
+                                           name="background-save", daemon=True)  # fmt: skip
+            self._saver.start()
 
     def _robot_pixels(self, camera: str, frame: DepthFrame) -> np.ndarray | None:
         """The frame's pixels on the robot as it was at the frame; None without a robot
@@ -492,6 +499,8 @@ class SensorFusion:
             {c: f.depth_mm for c, f in frames.items()},
             spheres, np.asarray(state.sphere_link), oldest / 1e9, heat,
         )  # fmt: skip
+        if result.background_learned_px:
+            self._keep_learned(result.background_learned_px)
         return result, RobotAtCapture(state, q, spheres), oldest, heat
 
     def _heat_near(self, stamp_ns: int) -> np.ndarray | None:
@@ -554,10 +563,7 @@ class SensorFusion:
         self._closest_pub.put(self._closest_message(result, robot, oldest))
         self._humans_pub.put(self._humans_message(result, oldest))
         self._submit_person_check(result, frames, heat, oldest)
-        if result.background_learned_px:
-            self._keep_learned(result.background_learned_px)
-        if self._unsaved:  # after the messages: a file write takes milliseconds
-            self._save_learned()
+        self._save_learned()  # after the messages, in its own thread: a file write is slow
         return result
 
     def _submit_person_check(self, result: Perception, frames, heat, stamp_ns: int) -> None:
@@ -633,7 +639,7 @@ class SensorFusion:
             # Where the robot stood at the fit and has not yet been seen off: a reading
             # beyond its surface there is taken for a person.
             "background_hidden_px": sum(
-                int(b.hidden.sum()) for b in list(self._backgrounds.values())
+                int(b.unlearned.sum()) for b in list(self._backgrounds.values())
             ),
         }
 

@@ -18,6 +18,7 @@ from common.robot_model import sia5d
 from common.runtime import ServiceRuntime
 from services.robot_bridge.service import RobotBridge
 from services.robot_bridge.settings import RobotBridgeSettings
+from services.sensor_fusion import service as fusion_service
 from services.sensor_fusion.person_check import DEFAULT_WEIGHTS
 from services.sensor_fusion.segmentation import BackgroundModel, foreground_mask
 from services.sensor_fusion.service import SensorFusion
@@ -439,9 +440,10 @@ def test_the_robot_is_left_out_of_the_background_it_is_fitted_with(isolated_sess
     assert hidden_px == int(saved.hidden.sum()) > 500
 
 
-def test_what_is_learned_of_the_background_is_saved(isolated_session, tmp_path):
-    """Once the pipeline learns the background of a pixel the robot hid, the model is saved
-    (when the last hidden pixel is learned at once; else at most every 10 s)."""
+def test_what_is_learned_of_the_background_is_saved(isolated_session, tmp_path, monkeypatch):
+    """Once the pipeline learns the background of pixels the robot hid, the model is saved
+    (in a thread of its own, at most every 10 s: here at once)."""
+    monkeypatch.setattr(fusion_service, "SAVE_LEARNED_S", 0.0)
     path = tmp_path / CELL / "kinect.npz"
     with _fusion_bench(isolated_session, tmp_path) as bench:
         _kinect_running(bench)  # no frame is sent after this: the work loop waits
@@ -454,4 +456,5 @@ def test_what_is_learned_of_the_background_is_saved(isolated_session, tmp_path):
         node._save_learned()
         assert bench.fusion.counters.get("background_pixels_learned") == len(hidden)
         assert bench.fusion.status().details["background_hidden_px"] == 0
-    assert not BackgroundModel.load(path, camera_id="kinect").hidden.any()
+        wait_for(lambda: BackgroundModel.load(path, camera_id="kinect").learned.sum()
+                 == len(hidden), 5, "the learned background saved")  # fmt: skip

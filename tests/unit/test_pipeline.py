@@ -156,8 +156,8 @@ def test_nothing_is_found_when_only_the_robot_moves(setup):
     cameras, _, _, _, _, home, first_cycle, pipeline = setup
     assert first_cycle[0].clusters, "what the robot hid at home is not known at first"
     assert sum(r.background_learned_px for r in first_cycle) > 10_000
-    hidden = sum(int(c.background.hidden.sum()) for c in home.values())
-    still = sum(int(c.background.hidden.sum()) for c in cameras.values())
+    hidden = sum(int(c.background.unlearned.sum()) for c in home.values())
+    still = sum(int(c.background.unlearned.sum()) for c in cameras.values())
     assert still < hidden / 2  # the rest: the base, which never moves
     empty = Workcell(None, seed=14)
     period = default_sia5d_task().period
@@ -470,3 +470,42 @@ def test_what_the_robot_uncovers_is_not_learned_where_someone_was_just_seen(monk
     near = {t: int(((p >= low) & (p <= high)).all(axis=1).sum()) for t, p in learned_points}
     assert not any(n for t, n in near.items() if t <= 10.0), near
     assert sum(n for t, n in near.items() if t > 10.0) > 1000, near
+
+
+def test_nothing_near_a_worker_taken_for_a_decoy_is_learned(monkeypatch):
+    """The worker leaning in behind where the robot stood holds still, and the detector
+    takes them for a decoy check after check: what the robot uncovers within their reach
+    is not learned, whatever the verdict."""
+    model, task = sia5d(), default_sia5d_task()
+    start = robot_at(model, task, 0.0)
+    empty = Workcell(None, seed=4)
+    home = depth_cameras(empty.rig, [empty.step(i / 30, start) for i in range(12)], start)
+    verdicts = VerdictBook(confirmations=1)
+    pipeline = PerceptionPipeline(PerceptionConfig(), home, verdicts=verdicts)
+    learned_points = []
+
+    def spy(background, pixels, readings):
+        camera = home[background.camera_id]
+        image = np.zeros(background.shape, np.uint16)
+        image.reshape(-1)[pixels] = np.median(readings, axis=0).astype(np.uint16)
+        learned_points.append(pixels_to_cell_points(image, image > 0, camera.intrinsics,
+                                                    camera.pose_cell_from_camera))  # fmt: skip
+        return learn(background, pixels, readings)
+
+    learn = BackgroundModel.learn
+    monkeypatch.setattr(BackgroundModel, "learn", spy)
+    leaning = Workcell(_Leaning(HAND_IN_THE_FEEDER_LANE), seed=3)
+    worker = None
+    for t in np.arange(0.0, 8.0, 0.25):
+        centres, radii, links = model.link_spheres(task.evaluate(float(t))[0])
+        frames = leaning.step(float(t), robot_at(model, task, float(t)))
+        result = pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links,
+                                  float(t))  # fmt: skip
+        for cluster in result.clusters:  # a decoy, says the detector
+            verdicts.record(cluster.cluster_id, 0.0, float(t), len(cluster.points))
+        if worker is None:
+            worker = np.vstack([c.points for c in result.clusters])
+    assert any(c.label == "not_person" for c in result.clusters)
+    low, high = worker.min(axis=0) - 1.0, worker.max(axis=0) + 1.0
+    near = sum(int(((p >= low) & (p <= high)).all(axis=1).sum()) for p in learned_points)
+    assert near == 0 and sum(len(p) for p in learned_points) > 1000  # elsewhere it is

@@ -364,3 +364,28 @@ def test_voxel_downsample_edge_cases():
             voxel_downsample(far, 0.001, compiled=compiled)
     with pytest.raises(ValueError, match="too far"):
         voxel_downsample(np.array([[0.0, np.nan, 0.0]]), 0.01)
+
+
+def test_where_the_robot_stood_a_reading_beyond_its_surface_is_foreground_even_once_learned():
+    """A 4 x 4 robot at 1 m in front of a wall at 3 m: its pixels are hidden, a reading
+    beyond it is foreground (it moved off: who is there is not known), and so is a reading
+    beyond what was learned there (a part on the feeder, taken away)."""
+    depth = np.full((8, 8), 3000, np.uint16)
+    depth[2:6, 2:6] = 1000
+    robot = np.zeros((5, 8, 8), bool)
+    robot[:, 2:6, 2:6] = True
+    background = BackgroundModel.fit([depth] * 5, "c", robot_pixels=robot)
+    assert background.hidden[2:6, 2:6].all() and background.hidden.sum() == 16
+    assert not foreground_mask(depth, background).any()  # the robot still there
+    uncovered = np.full((8, 8), 3000, np.uint16)
+    assert foreground_mask(uncovered, background)[3, 3]
+    pixels = np.flatnonzero(background.hidden)
+    part = background.learn(pixels, np.full((3, 16), 2000, np.uint16))  # a part at 2 m
+    assert part.learned.sum() == 16 and part.unlearned.sum() == 0
+    at_two = depth.copy()
+    at_two[2:6, 2:6] = 2000
+    assert not foreground_mask(at_two, part).any()
+    assert foreground_mask(uncovered, part)[2:6, 2:6].all()  # the part gone: beyond it
+    nearer = at_two.copy()
+    nearer[3, 3] = 1500
+    assert foreground_mask(nearer, part)[3, 3]
