@@ -509,3 +509,12 @@ def test_nothing_near_a_worker_taken_for_a_decoy_is_learned(monkeypatch):
     low, high = worker.min(axis=0) - 1.0, worker.max(axis=0) + 1.0
     near = sum(int(((p >= low) & (p <= high)).all(axis=1).sum()) for p in learned_points)
     assert near == 0 and sum(len(p) for p in learned_points) > 1000  # elsewhere it is
+
+
+def test_a_frame_set_of_no_finite_time_is_perceived_and_remembers_nothing(setup):
+    cameras, thermal, geometry, spheres, links, *_ = setup
+    pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal)
+    frames = Workcell(ProceduralEpisodes(3), seed=13, decoys=False).step(10.0, geometry)
+    for t in (10.0, float("nan"), float("inf")):
+        pipeline.process(frames.depth_mm, spheres, links, t)
+    assert all(abs(k[0] - 10) <= 1 for k in pipeline._people_seen)
