@@ -95,7 +95,7 @@ class SensorFusion:
         self._frames: dict[str, DepthFrame] = {}
         self._thermal: ThermalFrame | None = None
         self._states: deque[RobotState] = deque(maxlen=64)
-        self._capture: dict[str, list[np.ndarray]] = {}
+        self._capture: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}  # (depth, spheres)
         self._deferred: dict[str, str] = {}  # camera -> why its background waits
         self._backgrounds: dict[str, BackgroundModel] = {}
         self._saved_at: dict[str, float] = {}  # monotonic time of each camera's last save
@@ -365,10 +365,12 @@ class SensorFusion:
         return True
 
     def _capture_background(self, camera: str, frame: DepthFrame) -> None:
-        """Gather the camera's frames with the pixels the robot fills in each (left out of
-        the fit: the robot is no background), and fit once there are enough."""
-        on_robot = self._robot_pixels(camera, frame)
-        if on_robot is None:
+        """Gather the camera's frames with the robot's spheres at each, and fit once there
+        are enough, leaving out the pixels the robot fills in each (the robot is no
+        background). The pixels are told at the fit, not as frames come: a capture that
+        took longer would let the cell change under it (a worker walking in)."""
+        spheres = self._robot_spheres_at(frame.source_stamp_ns)
+        if spheres is None:
             self._runtime.counters.add("background_frames_without_robot_state")
             self._throttled.warning("capture_robot", "background of %s: no robot state near "
                                     "the frame, which is not captured", camera)  # fmt: skip
@@ -379,10 +381,16 @@ class SensorFusion:
             log.warning("frames of %s changed shape from %s to %s: capturing its background "
                         "again", camera, captured[0][0].shape, depth_mm.shape)  # fmt: skip
             captured.clear()
-        captured.append((np.array(depth_mm), on_robot))
+        captured.append((np.array(depth_mm), spheres))
         if len(captured) < self._settings.background_frames:
             return
-        depths, robots = zip(*captured, strict=True)
+        info = self._infos[camera]
+        intrinsics = CameraIntrinsics.from_camera_info(info)
+        pose = np.asarray(info.pose_cell_from_camera)
+        padding = self._config.robot_padding_m
+        depths = [depth for depth, _ in captured]
+        robots = [robot_pixels(depth, intrinsics, pose, spheres, padding)
+                  for depth, spheres in captured]  # fmt: skip
         self._backgrounds[camera] = BackgroundModel.fit(depths, camera, robot_pixels=robots)
         del self._capture[camera]
         hidden = int(self._backgrounds[camera].hidden.sum())
@@ -412,17 +420,10 @@ class SensorFusion:
                                            name="background-save", daemon=True)  # fmt: skip
             self._saver.start()
 
-    def _robot_pixels(self, camera: str, frame: DepthFrame) -> np.ndarray | None:
-        """The frame's pixels on the robot as it was at the frame; None without a robot
-        state near it."""
-        state = self._robot_state_near(frame.source_stamp_ns)
-        if state is None:
-            return None
-        _, spheres = self._robot_at(state, frame.source_stamp_ns)
-        info = self._infos[camera]
-        return robot_pixels(frame.depth_mm, CameraIntrinsics.from_camera_info(info),
-                            np.asarray(info.pose_cell_from_camera), spheres,
-                            self._config.robot_padding_m)  # fmt: skip
+    def _robot_spheres_at(self, stamp_ns: int) -> np.ndarray | None:
+        """The robot's link spheres at the instant; None without a robot state near it."""
+        state = self._robot_state_near(stamp_ns)
+        return None if state is None else self._robot_at(state, stamp_ns)[1]
 
     def _save_background(self, camera: str) -> None:
         path = self._background_path(camera)

@@ -89,8 +89,11 @@ def test_the_whole_loop_in_lockstep_as_processes(secure_cell):
     # and warms up, so the simulator is not held back by it: it runs, unbounded, until the
     # FIS has decided on measured frames (seconds on an idle machine, far longer on a loaded
     # one).
+    # The simulator is unbounded while the FIS answers fail-safe, so on a loaded machine
+    # its worker (at 2 s by default) could walk in before sensor fusion, slower, has fitted
+    # both backgrounds: the second would wait for the cell to be empty again.
     cell.start_service("workcell_sim", "--clock", "lockstep", "--seed", "4",
-                       "--lockstep-await-override")  # fmt: skip
+                       "--lockstep-await-override", "--worker-delay-s", "20")  # fmt: skip
     simulator = cell.processes["workcell_sim"]
 
     def decided() -> list[SpeedOverride]:
