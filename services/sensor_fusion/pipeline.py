@@ -61,13 +61,42 @@ def robot_pixels(
     spheres: NDArray[np.float64],
     padding_m: float,
 ) -> NDArray[np.bool_]:
-    """The pixels (H, W) whose reading lies on the robot: within its padded link spheres."""
-    shown = depth_mm != 0
+    """The pixels (H, W) whose reading lies on the robot: within its padded link spheres.
+    Only the pixels within the image rectangles the padded spheres can project into are
+    tested (a tenth of the frame, or so)."""
+    shown = (depth_mm != 0) & _sphere_rectangles(intrinsics, pose_cell_from_camera, spheres,
+                                                 padding_m)  # fmt: skip
     points = pixels_to_cell_points(depth_mm, shown, intrinsics, pose_cell_from_camera)
     on_robot = np.zeros(depth_mm.shape, bool)
     on_robot.reshape(-1)[np.flatnonzero(shown)] = ~remove_robot_points(points, spheres,
                                                                        padding_m)  # fmt: skip
     return on_robot
+
+
+def _sphere_rectangles(intrinsics, pose_cell_from_camera, spheres, padding_m) -> NDArray:
+    """The pixels (H, W) within the bounds of each padded sphere's projection: any point in
+    the ball has x and z within its box, so its pixel lies between the box's extremes."""
+    height, width = intrinsics.height, intrinsics.width
+    inside = np.zeros((height, width), bool)
+    pose = np.asarray(pose_cell_from_camera, dtype=np.float64)
+    balls = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
+    centres = (balls[:, :3] - pose[:3, 3]) @ pose[:3, :3]  # in the camera frame
+    for (x, y, z), radius in zip(centres, balls[:, 3] + padding_m, strict=True):
+        near, far = z - radius, z + radius
+        if far <= 0.0:
+            continue  # behind the camera
+        if near <= 1e-3:
+            inside[:] = True  # around the camera: anywhere
+            return inside
+        us = [intrinsics.cx + intrinsics.fx * a / b for a in (x - radius, x + radius)
+              for b in (near, far)]  # fmt: skip
+        vs = [intrinsics.cy + intrinsics.fy * a / b for a in (y - radius, y + radius)
+              for b in (near, far)]  # fmt: skip
+        left, right = max(int(np.floor(min(us))), 0), min(int(np.ceil(max(us))) + 1, width)
+        top, bottom = max(int(np.floor(min(vs))), 0), min(int(np.ceil(max(vs))) + 1, height)
+        if left < right and top < bottom:
+            inside[top:bottom, left:right] = True
+    return inside
 
 
 def person_points(clusters, voxel_m: float = MESSAGE_VOXEL_M) -> NDArray:

@@ -39,7 +39,13 @@ def test_people_found_and_the_closest_pair_matches_the_truth(isolated_session, t
     settings = {
         "robot_bridge": RobotBridgeSettings(**common, instance="rb"),
         "workcell_sim": WorkcellSimSettings(
-            **common, instance="sim", seed=3, decoys=False, worker_delay_s=1.5
+            # Empty long enough for both backgrounds on a loaded machine (a camera fitted
+            # after the worker came in waits for them to leave).
+            **common,
+            instance="sim",
+            seed=3,
+            decoys=False,
+            worker_delay_s=3.0,
         ),
         "sensor_fusion": SensorFusionSettings(
             **common, instance="sf", background_dir=tmp_path, background_frames=10

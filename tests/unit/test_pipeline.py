@@ -8,8 +8,14 @@ from common.robot_model import sia5d
 from services.robot_bridge.trajectory import default_sia5d_task
 from services.safety_fis.separation import SeparationParameters
 from services.sensor_fusion.fusion import sees_point
-from services.sensor_fusion.pipeline import PerceptionConfig, PerceptionPipeline, thin_points
+from services.sensor_fusion.pipeline import (
+    PerceptionConfig,
+    PerceptionPipeline,
+    robot_pixels,
+    thin_points,
+)
 from services.sensor_fusion.segmentation import BackgroundModel, pixels_to_cell_points
+from services.sensor_fusion.self_filter import remove_robot_points
 from services.sensor_fusion.validation import VerdictBook
 from services.workcell_sim.body import KEYPOINT_INDEX, BodyDimensions, BodyPose
 from services.workcell_sim.motion import EPISODE_S, ProceduralEpisodes
@@ -518,3 +524,26 @@ def test_a_frame_set_of_no_finite_time_is_perceived_and_remembers_nothing(setup)
     for t in (10.0, float("nan"), float("inf")):
         pipeline.process(frames.depth_mm, spheres, links, t)
     assert all(abs(k[0] - 10) <= 1 for k in pipeline._people_seen)
+
+
+def test_the_robots_pixels_are_those_whose_reading_lies_within_its_padded_spheres():
+    """Only the image rectangles the spheres project into are tested: the same pixels as
+    testing every reading of the frame."""
+    model, task = sia5d(), default_sia5d_task()
+    cell = Workcell(None, seed=4)
+    specs = [s for s in cell.rig if s.kind == "depth"]
+    for t in np.linspace(0.0, task.period, 6, endpoint=False):
+        robot = robot_at(model, task, float(t))
+        frames = cell.step(float(t), robot)
+        for spec in specs:
+            depth = frames.depth_mm[spec.camera_id]
+            shown = depth != 0
+            points = pixels_to_cell_points(depth, shown, spec.intrinsics,
+                                           spec.pose_cell_from_camera)  # fmt: skip
+            every = np.zeros(depth.shape, bool)
+            every.reshape(-1)[np.flatnonzero(shown)] = ~remove_robot_points(
+                points, robot.link_spheres, 0.04
+            )
+            found = robot_pixels(depth, spec.intrinsics, spec.pose_cell_from_camera,
+                                 robot.link_spheres, 0.04)  # fmt: skip
+            assert every.sum() > 1000 and np.array_equal(found, every), spec.camera_id
