@@ -32,6 +32,7 @@ from services.sensor_fusion.segmentation import (
     BackgroundModel,
     foreground_mask,
     pixels_to_cell_points,
+    points_of_pixels,
     voxel_downsample,
     voxel_keys,
 )
@@ -370,10 +371,10 @@ class PerceptionPipeline:
             background = camera.background
             mask = foreground_mask(frame, background, self.config.eps_bs_m,
                                    noise_k=self.config.noise_k)  # fmt: skip
+            shown = np.flatnonzero(mask)  # each with a reading: the mask has none without
             parts.append(
-                pixels_to_cell_points(frame, mask, camera.intrinsics, camera.pose_cell_from_camera)
+                points_of_pixels(frame, shown, camera.intrinsics, camera.pose_cell_from_camera)
             )
-            shown = np.flatnonzero(mask & (frame != 0))  # the pixels of the points, in order
             beyond = np.zeros(len(shown), bool)
             if background.hides_any:
                 limit = background.beyond_mm(self.config.eps_bs_m, self.config.noise_k)

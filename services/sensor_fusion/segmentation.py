@@ -521,9 +521,20 @@ def pixels_to_cell_points(
         )
     # Flat indices: np.nonzero on a 2-D mask costs ten times more than on its flat view.
     flat = np.flatnonzero(mask)
+    flat = flat[depth.reshape(-1)[flat] != 0]
+    return points_of_pixels(depth, flat, intrinsics, pose_cell_from_camera)
+
+
+def points_of_pixels(
+    depth_mm: U16,
+    pixels: NDArray[np.intp],
+    intrinsics: CameraIntrinsics,
+    pose_cell_from_camera: ArrayLike,
+) -> F32:
+    """The pixels (flat indices, each with a reading) as (N, 3) float32 cell points."""
+    depth = np.asarray(depth_mm)
+    flat = np.asarray(pixels)
     readings = depth.reshape(-1)[flat]
-    has_reading = readings != 0
-    flat, readings = flat[has_reading], readings[has_reading]
     rows, cols = np.divmod(flat, intrinsics.width)
     z = readings.astype(np.float32) * np.float32(1e-3)
     rx, ry = intrinsics.ray_factors()
