@@ -547,3 +547,14 @@ def test_the_robots_pixels_are_those_whose_reading_lies_within_its_padded_sphere
             found = robot_pixels(depth, spec.intrinsics, spec.pose_cell_from_camera,
                                  robot.link_spheres, 0.04)  # fmt: skip
             assert every.sum() > 1000 and np.array_equal(found, every), spec.camera_id
+
+
+def test_the_decoy_guard_covers_the_s_of_someone_still_beside_the_robot_at_full_speed():
+    """Within the guard a cluster shown not a person still counts: a worker holding still,
+    whom the detector misses check after check, must count wherever S could reach them."""
+    from services.safety_fis.monitor import MonitorConfig
+
+    config = MonitorConfig()
+    p = config.separation
+    still = p.b + p.c + p.z_s + p.z_r + config.robot_max_speed_m_s * p.t_r
+    assert PerceptionConfig().decoy_guard_m >= still  # 0.4 m until the guard was raised
