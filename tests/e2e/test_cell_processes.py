@@ -52,7 +52,9 @@ class Counter:
 def test_cell_as_processes_and_the_watchdog_stop(secure_cell):
     cell = secure_cell
     cell.start_service("robot_bridge")
-    cell.start_service("workcell_sim", "--seed", "2")
+    # The worker walks in after 20 s: sensor fusion starts about 2 s after the simulator
+    # and, on a loaded machine, fits its second camera's background well after its first.
+    cell.start_service("workcell_sim", "--seed", "2", "--worker-delay-s", "20")
     cell.start_service("sensor_fusion", "--background-dir", str(cell.tmp / "background"))
     observer = cell.session("observer")
     counter = Counter(observer, cell.cell)
