@@ -68,6 +68,14 @@ services:
       HRC_PASSWORD_FILE: /run/secrets/workcell_sim_password
       HRC_CLOCK: realtime
     secrets: [workcell_sim_password]
+    depends_on:
+      router:
+        condition: service_healthy
+      # Sensor fusion fits its backgrounds on the first frames, of an empty cell only if it
+      # is up before the simulated worker walks in (--worker-delay-s, 2 s): else a camera's
+      # fit waits until the worker has left the cell.
+      sensor_fusion:
+        condition: service_healthy
     healthcheck:
       test: ["CMD", "python", "-m", "launcher", "health", "--service", "workcell_sim",
              "--cell", "${HRC_CELL:-cell1}", "--connect", "tcp/router:7447"]

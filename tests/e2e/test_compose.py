@@ -52,6 +52,14 @@ def test_every_service_has_restart_policy_healthcheck_and_exec_form():
         assert service in services, f"{service} missing from compose"
 
 
+def test_the_simulator_starts_once_sensor_fusion_is_up():
+    # Sensor fusion's backgrounds are of the first frames: the simulated worker (2 s in)
+    # must not be in them.
+    depends = _compose()["services"]["workcell_sim"]["depends_on"]
+    assert depends["sensor_fusion"]["condition"] == "service_healthy"
+    assert depends["router"]["condition"] == "service_healthy"
+
+
 def _environment(service: dict, cell: Cell, secrets_map: dict[str, str]) -> dict[str, str]:
     env = {}
     for key, value in service.get("environment", {}).items():

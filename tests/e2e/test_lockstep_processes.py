@@ -65,6 +65,9 @@ def test_lockstep_processes_advance_together_and_faster_than_real_time(secure_ce
     assert cell.stop("robot_bridge") == 0
 
 
+# Longer than the suite's 120 s: the waits below add up to more on a loaded machine, and a
+# failure should print the services' logs, not pytest-timeout's stack dump.
+@pytest.mark.timeout(480)
 def test_the_whole_loop_in_lockstep_as_processes(secure_cell):
     """Simulator, sensor fusion, safety FIS and robot bridge as processes through the router,
     in lockstep: the simulator waits for the override of each frame before its next step."""

@@ -114,7 +114,9 @@ def test_only_the_safety_identity_reaches_the_robot(secure_cell):
         rejected = probe.latest().overrides_rejected
         now = time.time_ns()
         publisher.put(_override(cell.cell, 1, 1.0, stamp_ns=now - 1_000_000_000))
-        publisher.put(_override(cell.cell, 2, 1.0, stamp_ns=now - 60_000_000))
+        # Older than the override in force, whether or not the heartbeat ran late meanwhile.
+        in_force_ns = probe.latest().override_source_stamp_ns
+        publisher.put(_override(cell.cell, 2, 1.0, stamp_ns=in_force_ns - 1_000_000))
         wait_for(lambda: probe.latest().overrides_rejected >= rejected + 2, 5, "both rejected")
         assert probe.latest().k_override == 0.8
     finally:

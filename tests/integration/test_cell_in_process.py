@@ -102,8 +102,11 @@ def test_robot_moves_with_overrides_and_stops_when_the_source_dies(cell):
     source.stop()
     killed_ns = time.time_ns()
     wait_for(lambda: probe.latest[state_key].k_watchdog == 0.0, 2, "watchdog")
-    states = probe.states
-    index = next(i for i, s in enumerate(states) if s.stamp_ns >= killed_ns and s.k_watchdog == 0)
+    states = list(probe.states)
+    # The trip is the first state after the last one the watchdog let through: a source
+    # that stalled just before it was stopped (the simulator renders in this interpreter)
+    # may have tripped it already.
+    index = 1 + max(i for i, s in enumerate(states) if s.k_watchdog == 1.0)
     tripped = states[index]
     # Tripped at the first control step after the last override aged past the 100 ms timeout.
     step_s = (tripped.stamp_ns - states[index - 1].stamp_ns) / 1e9

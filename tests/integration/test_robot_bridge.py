@@ -101,11 +101,17 @@ def test_moves_with_overrides_and_stops_when_they_stop(bridge):
     moving = states[-1]
     assert moving.mode == "full" and np.abs(moving.q_dot).max() > 0
     source.stop()
-    stopped_at = time.monotonic()
     wait_for(lambda: states[-1].applied_k == 0.0, timeout_s=2.0, what="stop")
-    elapsed = time.monotonic() - stopped_at
-    # Watchdog timeout (0.1 s) + braking from full speed (T_S = 0.3 s) + scheduling slack.
-    assert elapsed < 0.1 + 0.3 + 0.5
+    seen = list(states)
+    index = 1 + max(i for i, s in enumerate(seen) if s.k_watchdog == 1.0)
+    tripped = seen[index]
+    # The watchdog trips at the first control step after the last override aged 0.1 s...
+    step_s = (tripped.stamp_ns - seen[index - 1].stamp_ns) / 1e9
+    assert tripped.override_age_s <= 0.1 + step_s + 0.001, (tripped.override_age_s, step_s)
+    # ...and braking from full speed takes T_S (0.3 s) of the bridge's 8 ms control periods,
+    # counted by the states' seq: on a loaded machine periods run late, never fewer.
+    stopped = next(s for s in seen[index:] if s.applied_k == 0.0)
+    assert stopped.seq - tripped.seq <= round(0.3 / 0.008) + 2, (tripped, stopped)
     assert np.abs(states[-1].q_dot).max() == 0.0
 
 
