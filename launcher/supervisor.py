@@ -37,7 +37,7 @@ def implemented_services() -> tuple[str, ...]:
 def shared_variables(environ: dict[str, str], services: tuple[str, ...]) -> dict[str, list[str]]:
     """The HRC_* variables set in `environ` that several of `services` read with different
     defaults: a value meant for one reaches them all (the predictor's
-    HRC_ROBOT_STATE_TIMEOUT_S, 0.5 s, is also the safety FIS's stale-state stop, 0.05 s).
+    HRC_ROBOT_STATE_TIMEOUT_S, 0.1 s, is also the safety FIS's stale-state stop, 0.05 s).
     Those with one default everywhere (HRC_CLOCK, the connection settings) are meant alike."""
     from common.settings import ENV_PREFIX, ServiceSettings
 

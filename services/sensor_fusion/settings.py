@@ -40,7 +40,7 @@ class SensorFusionSettings(ServiceSettings):
         40,
         ge=1,
         le=400,
-        description="Clusters with more points than this are person candidates (a person in "
+        description="Clusters of at least this many points are person candidates (a person in "
         "full view is thousands of 2 cm voxels).",
     )
     eps_fragment: int = Field(
