@@ -1,9 +1,20 @@
 """Benchmark of sensor fusion's per-frame-set work on one core (issue 3 goal: <= 8 ms).
 
 Two depth cameras (kinect 512x424, realsense 640x360) and the thermal camera of the
-simulated cell, a worker reaching into the boxes while the robot stands at its initial pose;
-the detector is off the critical path (not timed). Prints the mean cost per stage (the
-paper's fig. 11 breakdown), the total against the goal, and how the total grows with the
+simulated cell, a worker reaching into the boxes, in three cases:
+
+- still: the robot standing at its initial pose, where the backgrounds were fitted;
+- fresh: the robot on its task, the backgrounds fitted with it at the task's start (as
+  sensor fusion fits them on start-up): what it uncovers is foreground until learned, and
+  nothing is learned near the worker, so the learning stage works every frame set, as in
+  the realtime cell of `bench_latency.py`;
+- commissioned: the robot on its task, the backgrounds those of a commissioned cell (what
+  the robot hid at the fit learned as it ran with nobody there), as the closed-loop
+  scenarios have them.
+
+The detector is off the critical path (not timed). Prints, per case, the mean cost per
+stage (the paper's fig. 11 breakdown, and the learning of what the robot uncovered), the
+total (the wall time of the whole call) against the goal, and how the total grows with the
 number of foreground points.
 
     python benchmarks/bench_perception.py --frames 300
@@ -17,55 +28,71 @@ import one_core  # first: numpy on one thread, the repository importable
 
 
 import argparse
+import time
 
 import numpy as np
 
 from common.robot_model import sia5d
+from services.robot_bridge.trajectory import default_sia5d_task
 from services.sensor_fusion.pipeline import (
     PerceptionConfig,
     PerceptionPipeline,
 )
 from services.workcell_sim.motion import ProceduralEpisodes
 from services.workcell_sim.world import RobotGeometry, Workcell
-from tools.simcell import depth_cameras, pinhole
+from tools.progress import print_progress
+from tools.simcell import commissioned_cameras, depth_cameras, pinhole, robot_geometry
 
 GOAL_MS = 8.0
 
 
-def build(seed: int):
-    model = sia5d()
-    q = np.zeros(7)
-    centres, radii, links = model.link_spheres(q)
-    spheres = np.column_stack([centres, radii])
-    geometry = RobotGeometry(spheres, model.link_transforms(q)[1:, :3, 3])
+def build(seed: int, robot: RobotGeometry):
+    """Cameras with backgrounds fitted on the empty cell, the robot at `robot`."""
     empty = Workcell(None, seed=seed)
-    frames = [empty.step(i / 30, geometry) for i in range(20)]
-    cameras = depth_cameras(empty.rig, frames, geometry)
+    frames = [empty.step(i / 30, robot) for i in range(20)]
+    cameras = depth_cameras(empty.rig, frames, robot)
     thermal = pinhole(next(spec for spec in empty.rig if spec.kind == "thermal"))
-    return cameras, thermal, geometry, spheres, links
+    return cameras, thermal
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=300)
-    parser.add_argument("--seed", type=int, default=1)
-    args = parser.parse_args()
-    one_core.pin()
-    cameras, thermal, geometry, spheres, links = build(args.seed)
-    cell = Workcell(ProceduralEpisodes(args.seed), seed=args.seed + 1)
-    sim_frames = [cell.step(5.0 + i / 30, geometry) for i in range(args.frames)]
+CASES = {
+    "still": "standing still where the backgrounds were fitted",
+    "fresh": "on its task, backgrounds fitted at its start",
+    "commissioned": "on its task, backgrounds commissioned",
+}
+
+
+def measure(seed: int, n_frames: int, case: str) -> None:
+    """Run the pipeline over `n_frames` frame sets of a worker's reaches; print the costs."""
+    model = sia5d()
+    task = default_sia5d_task(model)
+
+    def pose(t: float) -> np.ndarray:
+        return np.zeros(7) if case == "still" else task.evaluate(t)[0]
+
+    cameras, thermal = build(seed, robot_geometry(model, pose(0.0)))
+    if case == "commissioned":
+        cameras = commissioned_cameras()
+    cell = Workcell(ProceduralEpisodes(seed), seed=seed + 1)
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, thermal_viewpoint="kinect")
     stages: dict[str, list[float]] = {}
     totals, counts = [], []
-    for i, frames in enumerate(sim_frames):
-        result = pipeline.process(frames.depth_mm, spheres, links, 5.0 + i / 30,
+    label = f"robot {case}"
+    for i in range(n_frames):
+        print_progress(i + 1, n_frames, label)
+        t = 5.0 + i / 30
+        q = pose(t)
+        centres, radii, links = model.link_spheres(q)
+        frames = cell.step(t, robot_geometry(model, q))
+        started = time.perf_counter()
+        result = pipeline.process(frames.depth_mm, np.column_stack([centres, radii]), links, t,
                                   frames.temperature_c["thermal"])  # fmt: skip
+        totals.append((time.perf_counter() - started) * 1e3)
         for stage, ms in result.stage_ms.items():
             stages.setdefault(stage, []).append(ms)
-        totals.append(sum(result.stage_ms.values()))
         counts.append(result.foreground_points)
     totals_a, counts_a = np.array(totals[10:]), np.array(counts[10:])  # after warm-up
-    print(f"frame sets: {len(totals_a)} (2 depth cameras + thermal, one core)")
+    print(f"robot {CASES[case]}: {len(totals_a)} frame sets (2 depth cameras + thermal, one core)")
     for stage, values in stages.items():
         print(f"  {stage:<12} {np.mean(values[10:]):6.2f} ms")
     mean, p99 = totals_a.mean(), np.percentile(totals_a, 99)
@@ -77,6 +104,19 @@ def main() -> None:
         slope, intercept = np.polyfit(counts_a, totals_a, 1)
         print(f"growth: {intercept:.2f} ms + {slope * 1000:.3f} ms per 1000 foreground points "
               f"(foreground points {counts_a.min()}..{counts_a.max()})")  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n\n", 1)[1],
+    )  # fmt: skip
+    parser.add_argument("--frames", type=int, default=300, help="frame sets per case")
+    parser.add_argument("--seed", type=int, default=1, help="the worker's episodes and cell")
+    args = parser.parse_args()
+    one_core.pin()
+    for case in CASES:
+        measure(args.seed, args.frames, case)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from services.sensor_fusion.fusion import Pinhole, sees_point, temperatures_at
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
     foreground_mask,
+    in_voxels_of,
     pixels_to_cell_points,
     points_of_pixels,
     voxel_downsample,
@@ -255,7 +256,8 @@ class PerceptionPipeline:
         count = len(points)
         # What the robot uncovered is no evidence of anyone, not being known yet: of the
         # points, those of a voxel seen against a known background by some camera are.
-        known_voxels = self._voxels(points[~uncovered]) if uncovered.any() else None
+        known = points[~uncovered] if uncovered.any() else None
+        watch.lap("learning")
         points = voxel_downsample(points, self.config.voxel_m) if count else points
         watch.lap("downsample")
         if len(points):
@@ -273,7 +275,8 @@ class PerceptionPipeline:
         else:
             self._tracker.reset()
         watch.lap("kalman")
-        self._remember_people(time_s, self._seen_extent(points, every_cluster, known_voxels))
+        self._remember_people(time_s, self._seen_extent(points, every_cluster, known))
+        watch.lap("learning")
         return Perception(
             tuple(temps), pair, owner.cluster_id if owner else -1, temperature, tracked,
             watch.ms, count, learned,
@@ -330,23 +333,20 @@ class PerceptionPipeline:
         memory = self.config.learn_memory_s
         self._people_seen = {k: b for k, b in seen.items() if abs(time_s - k[0]) <= memory + 1}
 
-    def _seen_extent(self, points, labels, known_voxels) -> list[tuple[NDArray, NDArray]]:
-        """The box of every cluster's points seen against a known background, whatever the
-        detector said of it and however small (of eps_fragment points or more) and far: a
-        worker holding still may be shown not a person, and a hand seen alone is small."""
+    def _seen_extent(self, points, labels, known_points) -> list[tuple[NDArray, NDArray]]:
+        """The box of every cluster's points seen against a known background (in a voxel of
+        `known_points`; all of them when None), whatever the detector said of it and however
+        small (of eps_fragment points or more) and far: a worker holding still may be shown
+        not a person, and a hand seen alone is small."""
         known = np.ones(len(points), bool)
-        if known_voxels is not None and len(points):
-            known = np.isin(self._voxels(points), known_voxels)
+        if known_points is not None and len(points):
+            known = in_voxels_of(points, known_points, self.config.voxel_m)
         boxes = []
         for k in range(int(labels.max(initial=-1)) + 1):
             members = points[(labels == k) & known]
             if len(members):
                 boxes.append((members.min(axis=0), members.max(axis=0)))
         return boxes
-
-    def _voxels(self, points) -> NDArray[np.int64]:
-        cells = np.floor(np.asarray(points, np.float64) / self.config.voxel_m).astype(np.int64)
-        return voxel_keys(np.ascontiguousarray(cells.T))
 
     def _closest_temperature(self, owner: HumanCluster, pair: ClosestPair, depth_mm: dict):
         """The thermal reading at the closest point, or None (the FIS then takes skin): none

@@ -10,7 +10,8 @@ pose in the cell frame. Produces:
   ``.npz`` file so a restarted service does not need an empty cell again;
 - `foreground_mask`: the pixels closer to the camera than the background (F-PREMO eq. 11);
 - `pixels_to_cell_points`: those pixels as (N, 3) float32 points in the cell frame;
-- `voxel_downsample`: one point per occupied voxel.
+- `voxel_downsample`: one point per occupied voxel; `in_voxels_of`: which points share a
+  voxel with others.
 
 Pure numpy/opencv and the compiled loops of `voxel_kernels`: no I/O besides `save`/`load`,
 no clock, no zenoh.
@@ -264,7 +265,9 @@ class BackgroundModel:
         return cached
 
     def save(self, path: str | Path) -> None:
-        """Write the model as a compressed ``.npz`` with a versioned JSON header."""
+        """Write the model as an ``.npz`` with a versioned JSON header. Not compressed: the
+        service saves what it learns every few seconds, and compressing a 640x480 model cost
+        about 0.13 s of a core against 1.5 ms (for 4 MB on disk against 0.3 to 0.6 MB)."""
         header = {
             "format": FORMAT_NAME, "version": FORMAT_VERSION, "camera": self.camera_id,
             "shape": list(self.shape), "min_valid_fraction": self.min_valid_fraction,
@@ -277,7 +280,7 @@ class BackgroundModel:
         path = Path(path)
         partial = path.with_name(path.name + ".partial")
         with open(partial, "wb") as out:
-            np.savez_compressed(
+            np.savez(
                 out, header=np.array(json.dumps(header)), median_mm=self.median_mm,
                 noise_mm=self.noise_mm, valid_fraction=self.valid_fraction, hidden=self.hidden,
                 learned=self.learned,
@@ -586,9 +589,7 @@ def voxel_downsample(points: ArrayLike, voxel_m: float, *, compiled: bool = True
     """
     if voxel_m <= 0:
         raise ValueError("voxel_downsample: voxel_m must be positive")
-    p = np.asarray(points)
-    p = p.astype(np.float64) if p.dtype not in (np.float32, np.float64) else p
-    p = np.ascontiguousarray(p.reshape(-1, 3))
+    p = _as_rows(points)
     if len(p) == 0:
         return np.zeros((0, 3), dtype=np.float32)
     cells, low, extent = _voxel_cells(p, voxel_m, compiled)
@@ -609,6 +610,46 @@ def voxel_downsample(points: ArrayLike, voxel_m: float, *, compiled: bool = True
     sums = np.add.reduceat(columns[:, order], starts, axis=1)
     counts = np.diff(np.r_[starts, len(sorted_keys)])
     return np.ascontiguousarray((sums / counts).T, dtype=np.float32)
+
+
+def in_voxels_of(points: ArrayLike, others: ArrayLike, voxel_m: float) -> NDArray[np.bool_]:
+    """Whether each of `points` lies in a voxel that holds one of `others` (voxels as in
+    `voxel_downsample`; ValueError for an index beyond +-2**20).
+
+    A grid of one byte per voxel over the extent of `others` (up to `_GRID_MAX_VOXELS`, a
+    cell of 5 x 5 x 3 m in 2 cm voxels), else a sorted membership test of voxel keys, which
+    costs several times as much for the tens of thousands of points of a frame set."""
+    if voxel_m <= 0:
+        raise ValueError("in_voxels_of: voxel_m must be positive")
+    p, o = _as_rows(points), _as_rows(others)
+    if len(p) == 0 or len(o) == 0:
+        return np.zeros(len(p), bool)
+    cells, _, _ = _voxel_cells(p, voxel_m, True)
+    held, low, extent = _voxel_cells(o, voxel_m, True)
+    if int(np.prod(extent)) > _GRID_MAX_VOXELS:
+        return np.isin(voxel_keys(cells), voxel_keys(held))
+    grid = np.zeros(int(np.prod(extent)), bool)
+    grid[_grid_index(held - low[:, None], extent)] = True
+    offset = cells - low[:, None]
+    inside = np.all((offset >= 0) & (offset < extent[:, None]), axis=0)
+    found = np.zeros(len(p), bool)
+    found[inside] = grid[_grid_index(offset[:, inside], extent)]
+    return found
+
+
+_GRID_MAX_VOXELS = 1 << 24
+
+
+def _grid_index(offset: NDArray[np.int64], extent: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Flat (i, j, k) indices into a C-ordered grid of `extent`, of offsets (3, N) within it."""
+    return (offset[0] * extent[1] + offset[1]) * extent[2] + offset[2]
+
+
+def _as_rows(points: ArrayLike) -> NDArray[np.floating]:
+    """(N, 3) contiguous float32 or float64, as the compiled loops take points."""
+    p = np.asarray(points)
+    p = p.astype(np.float64) if p.dtype not in (np.float32, np.float64) else p
+    return np.ascontiguousarray(p.reshape(-1, 3))
 
 
 def _voxel_cells(

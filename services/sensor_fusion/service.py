@@ -408,7 +408,7 @@ class SensorFusion:
 
     def _save_learned(self) -> None:
         """Save what was learned, at most every `SAVE_LEARNED_S` and one camera at a time, in
-        a thread of its own (a compressed model takes about 0.1 s): a restart then need not
+        a thread of its own (writing a model takes milliseconds): a restart then need not
         learn it again."""
         if self._saver is not None and self._saver.is_alive():
             return

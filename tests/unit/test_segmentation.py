@@ -20,6 +20,7 @@ from common.robot_model import sia5d
 from services.sensor_fusion.segmentation import (
     BackgroundModel,
     foreground_mask,
+    in_voxels_of,
     pixels_to_cell_points,
     unseen_background_fraction,
     voxel_downsample,
@@ -364,6 +365,30 @@ def test_voxel_downsample_edge_cases():
             voxel_downsample(far, 0.001, compiled=compiled)
     with pytest.raises(ValueError, match="too far"):
         voxel_downsample(np.array([[0.0, np.nan, 0.0]]), 0.01)
+
+
+@pytest.mark.parametrize("spread_m", [0.3, 60.0])  # the boolean grid, the sorted keys
+def test_in_voxels_of_is_membership_of_the_voxel_keys(spread_m):
+    rng = np.random.default_rng(8)
+    others = rng.uniform(0.0, spread_m, size=(3000, 3)).astype(np.float32)
+    near = others[:400] + rng.normal(0.0, 0.01, size=(400, 3)).astype(np.float32)
+    beyond = rng.uniform(-spread_m, 2 * spread_m, size=(600, 3))  # also outside the grid
+    points = np.vstack([others[400:800], near, beyond])
+    voxel_m = 0.02
+    keys = {tuple(k) for k in np.floor(others.astype(np.float64) / voxel_m).astype(int)}
+    expected = [tuple(k) in keys for k in np.floor(points / voxel_m).astype(int)]
+    found = in_voxels_of(points, others, voxel_m)
+    assert found.dtype == bool and found[:400].all()
+    assert found.tolist() == expected and 0 < found[400:].sum() < 1000
+
+
+def test_in_voxels_of_edge_cases():
+    assert in_voxels_of(np.zeros((0, 3)), np.ones((4, 3)), 0.1).shape == (0,)
+    assert not in_voxels_of(np.ones((2, 3)), np.zeros((0, 3)), 0.1).any()
+    with pytest.raises(ValueError):
+        in_voxels_of(np.ones((2, 3)), np.ones((2, 3)), 0.0)
+    with pytest.raises(ValueError, match="too far"):
+        in_voxels_of(np.array([[0.0, np.nan, 0.0]]), np.ones((2, 3)), 0.01)
 
 
 def test_where_the_robot_stood_a_reading_beyond_its_surface_is_foreground_even_once_learned():
