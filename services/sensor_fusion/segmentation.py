@@ -552,9 +552,11 @@ def points_of_pixels(
 
 
 # Up to this many voxels per point in the points' bounding box, per-voxel sums go through
-# bincount on a dense index (no sort): twice as fast for a worker-sized cloud; a sparse cloud
-# spread over the cell (the bincounts then cost more than a sort) takes the sorted path.
-_DENSE_BINS_PER_POINT = 8
+# a dense index (no sort or hash); a sparse cloud spread over the cell (the grid then costs
+# more than the hash) takes the other path. The whole cell's foreground with the robot on
+# its task (80,000 points over 850,000 voxels of 2 cm) takes 0.9 to 1.2 ms dense at 16,
+# against 1.6 to 1.9 ms by the hash (the bound was 8).
+_DENSE_BINS_PER_POINT = 16
 
 
 def _dense_voxel_means(columns: NDArray, cells: NDArray, extent: NDArray) -> F32:
