@@ -104,6 +104,15 @@ def test_the_ideal_bound_runs_a_scenario_without_perception():
     assert np.allclose(separation[np.isfinite(separation)], SeparationParameters().static_margin)
 
 
+def test_stop_time_below_the_floor_of_s_is_told_apart():
+    result = run_scenario(3, "ideal", ScenarioConfig(duration_s=6.0))
+    # S is the floor in the ideal bound: every stop is below it, but for the two frames
+    # before the first override reaches the robot (the loop's latency), which have none.
+    assert result.stop_below_floor_s > 0.0
+    unexplained = result.stop_time_s - result.stop_fail_safe_s - result.stop_below_floor_s
+    assert unexplained == pytest.approx(2 / 30)
+
+
 def test_the_truth_is_taken_at_every_control_period_and_against_the_truth_s():
     result = run_scenario(3, "ideal", ScenarioConfig(duration_s=6.0))
     # The ideal bound decides on the true distance: its margin is the true one.
@@ -141,21 +150,24 @@ def test_the_floor_analysis_holds_s_at_its_floor_on_perception():
     assert not np.allclose(result.series.distance, result.series.true_distance, equal_nan=True)
 
 
-def _result(mode, stop_s, cycles, fail_safe_s=0.0):
+def _result(mode, stop_s, cycles, fail_safe_s=0.0, below_floor_s=math.nan):
     return ScenarioResult(
         seed=1, mode=mode, duration_s=16.0, min_margin_m=0.1, max_override_age_s=0.05,
         min_frame_margin_m=0.1, separation_violations=0, min_true_distance_moving_m=0.3,
         contacts=0, stop_time_s=stop_s, reduced_time_s=1.0, cycles=cycles,
         worker_present_s=15.0, series=Series(), stop_fail_safe_s=fail_safe_s,
-        min_true_margin_m=0.05, max_distance_overestimate_m=0.02, near_stop_time_s=stop_s + 1.0,
+        stop_below_floor_s=below_floor_s, min_true_margin_m=0.05, max_distance_overestimate_m=0.02,
+        near_stop_time_s=stop_s + 1.0,
     )  # fmt: skip
 
 
 def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path):
-    results = [_result("fis", 6.0, 1.0, 1.0), _result("constant", 12.0, 0.5, 4.0),
+    results = [_result("fis", 6.0, 1.0, 1.0, 4.5), _result("constant", 12.0, 0.5, 4.0),
                _result("ideal", 3.0, 1.6), _result("floor", 4.0, 1.2)]  # fmt: skip
     summary = summarise(results, ScenarioConfig())
     assert summary["modes"]["constant"]["mean_stop_fail_safe_s"] == 4.0
+    assert summary["modes"]["fis"]["mean_stop_below_floor_s"] == 4.5
+    assert math.isnan(summary["modes"]["constant"]["mean_stop_below_floor_s"])  # not journaled
     assert summary["fis_vs_constant"]["stop_time_reduction"] == pytest.approx(0.5)
     # On d <= S alone: 5 s against 8 s.
     assert summary["fis_vs_constant"]["stop_time_reduction_on_separation"] == pytest.approx(0.375)
@@ -172,6 +184,8 @@ def test_the_summary_sets_fis_and_the_ideal_bound_against_the_baseline(tmp_path)
     write_report(results, summary, tmp_path, ScenarioConfig(duration_s=0.5))
     report = (tmp_path / "report.md").read_text()
     assert "ideal bound" in report and "floor analysis" in report
+    # The goal allows 40 % of constant S's 12 s; 4.5 s of the FIS's 6 s were below the floor.
+    assert "4.50 s were on a distance below S's floor" in report and "allows 4.80 s" in report
     assert (tmp_path / "fig17_separation_fis.png").exists()  # its series run anew
 
 

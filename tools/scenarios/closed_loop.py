@@ -137,6 +137,10 @@ class ScenarioResult:
     # Of the stop time, that on a fail-safe override (a person lost from view, an input
     # stale or invalid) rather than on d <= S. NaN: journaled before it was measured.
     stop_fail_safe_s: float = math.nan
+    # Of the stop time, that on an override whose distance was below S's floor, its static
+    # terms B + C + Z_S + Z_R: there no risk factor lets the robot move (NaN: journaled
+    # before it was measured).
+    stop_below_floor_s: float = math.nan
     # The separation against the truth rather than perception's distance: the true distance
     # at the capture of the override in force minus its S (S at its floor B + C + Z_S + Z_R
     # when perception saw nobody), least over the control periods of commanded motion.
@@ -160,6 +164,7 @@ class _Pending:
     margin_m: float  # d - S of the decision (inf without a person)
     fail_safe: bool
     true_margin_m: float  # the true distance at the capture minus that S (inf: nobody there)
+    below_floor: bool  # its distance below S's floor B + C + Z_S + Z_R
 
 
 class ClosedLoop:
@@ -292,7 +297,8 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
     series = Series()
     frame_dt = 1.0 / config.frame_rate_hz
     frame_margins, overestimates = [], []
-    stop_s = fail_safe_s = reduced_s = present_s = near_stop_s = predicted_s = 0.0
+    stop_s = fail_safe_s = below_floor_s = reduced_s = present_s = near_stop_s = 0.0
+    predicted_s = 0.0
     floor_s = protective_separation(0.0, 0.0, 0.0, loop.monitor.config.separation).s
     for i in range(round(config.duration_s / frame_dt)):
         t = i * frame_dt
@@ -320,8 +326,10 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         true_margin = truth - s_true if truth is not None else math.inf
         if truth is not None and decision.distance_m is not None:
             overestimates.append(decision.distance_m - truth)
+        below_floor = decision.distance_m is not None and decision.distance_m < floor_s
         loop.pending.append(_Pending(t + config.latency_s, t, loop.seq, decision.k, margin,
-                                     decision.mode == "fail_safe", true_margin))  # fmt: skip
+                                     decision.mode == "fail_safe", true_margin,
+                                     below_floor))  # fmt: skip
         applied = loop.governor.applied
         moving = applied > 0.0 and float(np.linalg.norm(q_dot)) > 1e-6
         if moving:
@@ -330,6 +338,7 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         if applied == 0.0:
             stop_s += frame_dt
             fail_safe_s += frame_dt if loop.in_force and loop.in_force.fail_safe else 0.0
+            below_floor_s += frame_dt if loop.in_force and loop.in_force.below_floor else 0.0
         elif applied < 1.0:
             reduced_s += frame_dt
         present_s += frame_dt if frames.truth.worker_present else 0.0
@@ -354,7 +363,8 @@ def run_scenario(seed: int, mode: Mode, config: ScenarioConfig | None = None) ->
         contacts=sum(d <= 0.0 for d in loop.true_moving),
         stop_time_s=stop_s, reduced_time_s=reduced_s,
         cycles=loop.controller.tau / task.period, worker_present_s=present_s, series=series,
-        stop_fail_safe_s=fail_safe_s, min_true_margin_m=min(loop.true_margins, default=math.inf),
+        stop_fail_safe_s=fail_safe_s, stop_below_floor_s=below_floor_s,
+        min_true_margin_m=min(loop.true_margins, default=math.inf),
         max_distance_overestimate_m=max(overestimates, default=-math.inf),
         near_stop_time_s=near_stop_s,
         prediction_slowed_s=predicted_s if mode == "predict" else math.nan,

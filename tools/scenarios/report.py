@@ -208,6 +208,7 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "mean_near_stop_time_s": _journaled(np.mean, [r.near_stop_time_s for r in runs]),
             "mean_stop_time_s": float(np.mean([r.stop_time_s for r in runs])),
             "mean_stop_fail_safe_s": float(np.mean([r.stop_fail_safe_s for r in runs])),
+            "mean_stop_below_floor_s": _journaled(np.mean, [r.stop_below_floor_s for r in runs]),
             "mean_reduced_time_s": float(np.mean([r.reduced_time_s for r in runs])),
             "mean_prediction_slowed_s": _journaled(np.mean, [r.prediction_slowed_s for r in runs]),
             "mean_cycles": cycles,
@@ -370,9 +371,9 @@ def _markdown(summary: dict) -> str:
         f"{summary['cycles_without_person']:.2f} task cycles in that time.",
         "",
         "| mode | runs | violations | contacts | min d-S m | min true d-S m | max d over "
-        "truth m | min true distance moving m | stop s | of it fail-safe s | k < 0.01 s "
-        "| reduced s | cycles | cycle time ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "truth m | min true distance moving m | stop s | of it fail-safe s | of it d below "
+        "the floor s | k < 0.01 s | reduced s | cycles | cycle time ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for mode, m in summary["modes"].items():
         lines.append(
@@ -380,7 +381,8 @@ def _markdown(summary: dict) -> str:
             f"{m['min_margin_m']:.3f} | {m['min_true_margin_m']:.3f} | "
             f"{m['max_distance_overestimate_m']:.3f} | {m['min_true_distance_moving_m']:.3f} | "
             f"{m['mean_stop_time_s']:.2f} | {m['mean_stop_fail_safe_s']:.2f} | "
-            f"{m['mean_near_stop_time_s']:.2f} | {m['mean_reduced_time_s']:.2f} | "
+            f"{m['mean_stop_below_floor_s']:.2f} | {m['mean_near_stop_time_s']:.2f} | "
+            f"{m['mean_reduced_time_s']:.2f} | "
             f"{m['mean_cycles']:.2f} | {m['cycle_time_ratio']:.2f} |"
         )
     lines += [
@@ -406,6 +408,15 @@ def _markdown(summary: dict) -> str:
             f"crawl (k < 0.01) as stopped, {100 * versus['near_stop_time_reduction']:.1f} % "
             f"lower.",
         ]
+        fis, constant = summary["modes"]["fis"], summary["modes"]["constant"]
+        if not math.isnan(fis["mean_stop_below_floor_s"]):
+            need = (1.0 - GOAL_STOP_REDUCTION) * constant["mean_stop_time_s"]
+            lines[-1] += (
+                f" Of the FIS's {fis['mean_stop_time_s']:.2f} s stopped a run, "
+                f"{fis['mean_stop_below_floor_s']:.2f} s were on a distance below S's floor "
+                f"B + C + Z_S + Z_R, where no risk factor lets the robot move; the goal "
+                f"allows {need:.2f} s."
+            )
     ideal = summary.get("ideal_vs_constant")
     if ideal:
         lines += [
