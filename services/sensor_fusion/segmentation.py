@@ -614,6 +614,9 @@ def voxel_downsample(points: ArrayLike, voxel_m: float, *, compiled: bool = True
     return np.ascontiguousarray((sums / counts).T, dtype=np.float32)
 
 
+_GRID_MAX_VOXELS = 1 << 24  # in_voxels_of's grid: 16 MB at most
+
+
 def in_voxels_of(points: ArrayLike, others: ArrayLike, voxel_m: float) -> NDArray[np.bool_]:
     """Whether each of `points` lies in a voxel that holds one of `others` (voxels as in
     `voxel_downsample`; ValueError for an index beyond +-2**20).
@@ -637,9 +640,6 @@ def in_voxels_of(points: ArrayLike, others: ArrayLike, voxel_m: float) -> NDArra
     found = np.zeros(len(p), bool)
     found[inside] = grid[_grid_index(offset[:, inside], extent)]
     return found
-
-
-_GRID_MAX_VOXELS = 1 << 24
 
 
 def _grid_index(offset: NDArray[np.int64], extent: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -668,5 +668,6 @@ def _voxel_cells(
         within = bool(np.all(np.abs(cells) < _KEY_HALF))
         low, high = cells.min(axis=1), cells.max(axis=1)
     if not within:
-        raise ValueError("voxel_downsample: points too far from the origin for this voxel size")
+        raise ValueError("points too far from the origin for this voxel size (an index beyond "
+                         "+-2**20)")  # fmt: skip
     return cells, low, high - low + 1
