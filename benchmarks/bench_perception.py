@@ -46,19 +46,17 @@ from tools.simcell import commissioned_cameras, depth_cameras, pinhole, robot_ge
 GOAL_MS = 8.0
 
 
-def build(seed: int, robot: RobotGeometry):
+def fitted_cameras(seed: int, robot: RobotGeometry):
     """Cameras with backgrounds fitted on the empty cell, the robot at `robot`."""
     empty = Workcell(None, seed=seed)
     frames = [empty.step(i / 30, robot) for i in range(20)]
-    cameras = depth_cameras(empty.rig, frames, robot)
-    thermal = pinhole(next(spec for spec in empty.rig if spec.kind == "thermal"))
-    return cameras, thermal
+    return depth_cameras(empty.rig, frames, robot)
 
 
 CASES = {
     "still": "standing still where the backgrounds were fitted",
     "fresh": "on its task, backgrounds fitted at its start",
-    "commissioned": "on its task, backgrounds commissioned",
+    "commissioned": "on its task, backgrounds commissioned (the scenarios', whatever --seed)",
 }
 
 
@@ -70,10 +68,12 @@ def measure(seed: int, n_frames: int, case: str) -> None:
     def pose(t: float) -> np.ndarray:
         return np.zeros(7) if case == "still" else task.evaluate(t)[0]
 
-    cameras, thermal = build(seed, robot_geometry(model, pose(0.0)))
     if case == "commissioned":
         cameras = commissioned_cameras()
+    else:
+        cameras = fitted_cameras(seed, robot_geometry(model, pose(0.0)))
     cell = Workcell(ProceduralEpisodes(seed), seed=seed + 1)
+    thermal = pinhole(next(spec for spec in cell.rig if spec.kind == "thermal"))
     pipeline = PerceptionPipeline(PerceptionConfig(), cameras, thermal, thermal_viewpoint="kinect")
     stages: dict[str, list[float]] = {}
     totals, counts = [], []

@@ -266,8 +266,8 @@ class BackgroundModel:
 
     def save(self, path: str | Path) -> None:
         """Write the model as an ``.npz`` with a versioned JSON header. Not compressed: the
-        service saves what it learns every few seconds, and compressing a 640x480 model cost
-        about 0.13 s of a core against 1.5 ms (for 4 MB on disk against 0.3 to 0.6 MB)."""
+        service saves what it learns as often as every 10 s, and compressing a 640x480
+        model cost about 0.13 s of a core against 1.5 ms (4 MB on disk against 0.3 to 0.6)."""
         header = {
             "format": FORMAT_NAME, "version": FORMAT_VERSION, "camera": self.camera_id,
             "shape": list(self.shape), "min_valid_fraction": self.min_valid_fraction,

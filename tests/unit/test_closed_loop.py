@@ -230,6 +230,7 @@ def test_journaled_runs_of_other_code_are_run_again_and_compared(tmp_path):
     # Another machine rounding the last digits otherwise: the same run.
     entries[0]["result"]["cycles"] *= 1 + 1e-15
     del entries[0]["result"]["stop_fail_safe_s"]  # journaled before it was measured
+    del entries[1]["result"]["stop_below_floor_s"]  # and this one too
     journal.path.write_text("".join(json.dumps(e) + "\n" for e in entries))
     assert journal.done() == {}, "other code: not taken up"
     runs = {r.seed: r for r in reproduce(journal, 5)}

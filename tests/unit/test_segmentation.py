@@ -17,8 +17,12 @@ import pytest
 from common.camera import CameraIntrinsics
 from common.messages import CameraInfo
 from common.robot_model import sia5d
+from services.sensor_fusion import voxel_kernels
 from services.sensor_fusion.segmentation import (
+    _KEY_BITS,
+    _KEY_HALF,
     BackgroundModel,
+    _voxel_cells,
     foreground_mask,
     in_voxels_of,
     pixels_to_cell_points,
@@ -351,6 +355,17 @@ def test_compiled_voxel_downsample_equals_the_numpy_formulation_bit_for_bit(dtyp
             reference = voxel_downsample(points, voxel_m, compiled=False)
             assert compiled.dtype == reference.dtype == np.float32
             np.testing.assert_array_equal(compiled, reference)
+
+
+def test_the_dense_and_the_hashed_kernels_give_the_same_means():
+    # Which kernel a cloud takes depends on its voxels per point: both must give the same.
+    rng = np.random.default_rng(9)
+    for spread_m in (0.1, 0.3, 0.6):  # about 1, 12 and 100 voxels of 2 cm per point
+        points = rng.uniform(0.0, spread_m, size=(2000, 3)).astype(np.float32)
+        cells, low, extent = _voxel_cells(points, 0.02, True)
+        dense = voxel_kernels.dense_voxel_means(points, cells, low, extent)
+        hashed = voxel_kernels.sparse_voxel_means(points, cells, _KEY_BITS, _KEY_HALF)
+        np.testing.assert_array_equal(dense, hashed)
 
 
 def test_voxel_downsample_edge_cases():

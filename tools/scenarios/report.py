@@ -209,6 +209,7 @@ def summarise(results: list[ScenarioResult], config: ScenarioConfig) -> dict:
             "mean_stop_time_s": float(np.mean([r.stop_time_s for r in runs])),
             "mean_stop_fail_safe_s": float(np.mean([r.stop_fail_safe_s for r in runs])),
             "mean_stop_below_floor_s": _journaled(np.mean, [r.stop_below_floor_s for r in runs]),
+            "runs_with_stop_below_floor": sum(not math.isnan(r.stop_below_floor_s) for r in runs),
             "mean_reduced_time_s": float(np.mean([r.reduced_time_s for r in runs])),
             "mean_prediction_slowed_s": _journaled(np.mean, [r.prediction_slowed_s for r in runs]),
             "mean_cycles": cycles,
@@ -409,10 +410,10 @@ def _markdown(summary: dict) -> str:
             f"lower.",
         ]
         fis, constant = summary["modes"]["fis"], summary["modes"]["constant"]
-        if not math.isnan(fis["mean_stop_below_floor_s"]):
+        if fis["runs_with_stop_below_floor"] == fis["runs"]:  # over the same runs as the rest
             need = (1.0 - GOAL_STOP_REDUCTION) * constant["mean_stop_time_s"]
             lines[-1] += (
-                f" Of the FIS's {fis['mean_stop_time_s']:.2f} s stopped a run, "
+                f" Of the FIS's {fis['mean_stop_time_s']:.2f} s of stop time a run, "
                 f"{fis['mean_stop_below_floor_s']:.2f} s were on a distance below S's floor "
                 f"B + C + Z_S + Z_R, where no risk factor lets the robot move; the goal "
                 f"allows {need:.2f} s."
